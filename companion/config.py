@@ -19,6 +19,8 @@ from typing import Any, Literal
 
 import yaml
 
+from companion.fusion import noise
+
 SensorKind = Literal["laser", "lidar", "radar"]
 SENSOR_KINDS: tuple[str, ...] = ("laser", "lidar", "radar")
 CONVERSIONS: tuple[str, ...] = ("unbiased", "standard", "debiased", "identity")
@@ -88,15 +90,15 @@ class SensorConfig:
 
     @property
     def sigma_range_m(self) -> float:
-        """σ_r = A/3 (math.md §0)."""
-        return self.accuracy_m / 3.0
+        """σ_r = A/3 (math.md §0; companion.fusion.noise)."""
+        return noise.sigma_range(self.accuracy_m)
 
     @property
     def sigma_bearing_rad(self) -> float:
         """σ_α: from the angular accuracy if given, else cross-range A at half range, at 3σ."""
         if self.angular_accuracy_rad is not None:
-            return self.angular_accuracy_rad / 3.0
-        return math.atan(self.accuracy_m / (self.range_m / 2.0)) / 3.0
+            return noise.sigma_from_angular_accuracy(self.angular_accuracy_rad)
+        return noise.sigma_bearing(self.accuracy_m, self.range_m)
 
 
 @dataclass(frozen=True)
@@ -119,6 +121,7 @@ class FusionConfig:
     weight_smoothing: float = 0.3
     weight_tau: float = 1.0
     reference_sigma_mps: float = 0.3
+    lidar_breakpoint_rad: float = math.radians(10.0)  # Borges & Aldon λ, docs/fusion.md
 
 
 @dataclass(frozen=True)
@@ -201,6 +204,7 @@ _FUSION: tuple[_Rule, ...] = (
     ("weight_smoothing", "weight_smoothing", 1e-3, 1.0, False),
     ("weight_tau", "weight_tau", 0.0, 1000.0, False),
     ("reference_sigma_mps", "reference_sigma_mps", 0.0, 100.0, False),
+    ("lidar_breakpoint_deg", "lidar_breakpoint_rad", 1.0, 89.0, True),
 )
 _AVOID: tuple[_Rule, ...] = (
     ("alpha_pf", "alpha_pf", 0.0, 1.0, False),

@@ -1,0 +1,73 @@
+"""Fast-time simulator throughput: closed-loop lane-steps per second and one GA generation.
+
+- ``steps_per_s_b1``: one scenario lane of set (a), closed loop (sensors, fusion_step,
+  guidance_step, kinematics), steps per wall second (best of 3).
+- ``steps_per_s_b1500``: 30 layouts x 50 scenarios of set (a) in one lock-step batch,
+  lane-steps per wall second (lanes x lock-step iterations / time).
+- ``ratio``: the batching gain, b1500 / b1.
+- ``generation_s``: wall time of that 1500-lane batch run to completion, i.e. one
+  optimiser generation (30 candidate β, each judged on the same 50 scenarios); the
+  scenario set itself is drawn once per optimisation and not timed.
+
+Usage: ``python benchmarks/fast_sim.py [--json] [--profile]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import cProfile
+import json
+import pstats
+import time
+from pathlib import Path
+
+import numpy as np
+
+from companion.config import load_config
+from sitl.evaluate import evaluate, symmetric_yaws
+from sitl.scenarios import generate
+
+LAYOUT = Path(__file__).resolve().parents[1] / "examples" / "layouts" / "set_a.yaml"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--json", action="store_true")
+    ap.add_argument("--profile", action="store_true", help="print where the generation's time goes")
+    args = ap.parse_args()
+    cfg = load_config(LAYOUT)
+    scenarios = generate(50, 1, cfg)
+    betas = np.radians(np.linspace(0.0, 70.0, 30))
+    yaws = symmetric_yaws(cfg, betas)
+
+    one = generate(1, 7, cfg)
+    best_b1 = 0.0
+    for _ in range(3):
+        t0 = time.perf_counter()
+        _, res = evaluate(cfg, one, yaws[:1])
+        best_b1 = max(best_b1, res.steps / (time.perf_counter() - t0))
+
+    evaluate(cfg, scenarios, yaws[:2])  # warm caches
+    prof = cProfile.Profile() if args.profile else None
+    t0 = time.perf_counter()
+    if prof:
+        prof.enable()
+    _, res = evaluate(cfg, scenarios, yaws)
+    if prof:
+        prof.disable()
+    gen = time.perf_counter() - t0
+    b1500 = res.d_min.shape[0] * res.steps / gen
+    out = {"steps_per_s_b1": round(best_b1, 1), "steps_per_s_b1500": round(b1500, 1),
+           "ratio": round(b1500 / best_b1, 1), "generation_s": round(gen, 3),
+           "lanes": int(res.d_min.shape[0]), "lockstep_steps": int(res.steps)}
+    if prof:
+        pstats.Stats(prof).sort_stats("tottime").print_stats(25)
+    if args.json:
+        print(json.dumps(out))
+    else:
+        for k, v in out.items():
+            print(f"{k:18s} {v}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,56 @@
+"""Real-time factor of the fast-time (tier-2) SITL: JSBSim + autopilot at 50 Hz + MAVLink.
+
+Flies the example square mission in AUTO with a ground station and a companion attached
+on in-memory links at the default telemetry rates; both links are drained every simulated
+second, so the figure includes encoding and transport of every message. ``--decode`` also
+parses everything on the client side (the clients' cost, not the vehicle's).
+
+    python benchmarks/sitl_speed.py [--seconds 120] [--decode] [--json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+from sitl.mavsim.harness import Sitl, SitlConfig
+from sitl.mavsim.missions import load_mission
+
+PLAN = Path(__file__).resolve().parent.parent / "examples" / "missions" / "square.plan"
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seconds", type=float, default=120.0, help="simulated flight time")
+    ap.add_argument("--decode", action="store_true", help="clients parse what they receive")
+    ap.add_argument("--json", action="store_true", help="print one JSON object")
+    args = ap.parse_args()
+    sitl = Sitl(SitlConfig(mission=tuple(load_mission(PLAN)), autopilot_hz=50.0))
+    clients = [sitl.connect("gcs"), sitl.connect("companion")]
+    chunk = 1.0
+    received = n_bytes = 0
+    wall0 = time.perf_counter()
+    while sitl.t_s < args.seconds:
+        sitl.advance(chunk)
+        for c in clients:
+            if args.decode:
+                received += len(c.poll())
+            else:
+                n_bytes += len(c.transport.read())
+    wall = time.perf_counter() - wall0
+    result = {"realtime_factor": round(sitl.t_s / wall, 1), "sim_seconds": round(sitl.t_s, 2),
+              "wall_seconds": round(wall, 3), "bytes_sent": n_bytes,
+              "messages_decoded": received,
+              "autopilot_hz": 50.0, "physics_hz": sitl.config.physics_hz}
+    if args.json:
+        print(json.dumps(result))
+    else:
+        for k, v in result.items():
+            print(f"{k}: {v}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

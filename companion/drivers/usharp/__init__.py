@@ -1,0 +1,1 @@
+"""Aerotenna µSharp Patch radars behind their CAN hub (protocols.md §2)."""

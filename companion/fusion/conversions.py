@@ -1,0 +1,130 @@
+"""Polar (range, bearing) to Cartesian measurement with its covariance (math.md (b)).
+
+The radar's CMKF feeds a *linear* Kalman update with a converted position and a covariance
+that changes with every measurement. Which conversion is used is the study's experiment E2,
+so all of them live behind one switch:
+
+- ``unbiased``: Mo, Song, Zhou, Sun & Bar-Shalom 1998, Eq. 5 and the
+  measurement-conditioned covariance Eq. 7a-c (the study's choice);
+- ``standard``: the linearised conversion (BLK 2001 §10.4.3), also used for LIDAR points;
+- ``debiased``: Lerro & Bar-Shalom 1993, additive debiasing, Eqs. 12-14;
+- ``identity``: the standard position with R = I, the study's control case.
+
+Every array of any leading shape is converted element-wise (NaN in, NaN out). R is
+symmetrised and its eigenvalues clamped to >= 1e-9 so a Kalman update never sees a
+singular or indefinite innovation covariance.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+METHODS: tuple[str, ...] = ("unbiased", "standard", "debiased", "identity")
+MIN_EIGENVALUE = 1e-9
+
+
+def stack2x2(r11: np.ndarray, r12: np.ndarray, r21: np.ndarray,
+             r22: np.ndarray) -> np.ndarray:
+    """Assemble (..., 2, 2) from four equal-shape planes."""
+    out = np.empty((*np.shape(r11), 2, 2))
+    out[..., 0, 0] = r11
+    out[..., 0, 1] = r12
+    out[..., 1, 0] = r21
+    out[..., 1, 1] = r22
+    return out
+
+
+def clamp_spd(r11: np.ndarray, r12: np.ndarray,
+              r22: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Clamp the eigenvalues of the symmetric 2x2 [[r11, r12], [r12, r22]] to >= 1e-9.
+
+    Closed form (no np.linalg): R = l1 P1 + l2 P2 with spectral projectors
+    P1 = (l2 I - R)/(l2 - l1), P2 = (R - l1 I)/(l2 - l1). Entries that are already SPD
+    are returned bit-for-bit unchanged.
+    """
+    with np.errstate(invalid="ignore", divide="ignore"):
+        m = 0.5 * (r11 + r22)
+        h = np.hypot(0.5 * (r11 - r22), r12)
+        l1 = m - h
+        l2 = m + h
+        bad = l1 < MIN_EIGENVALUE
+        if not np.any(bad):
+            return r11, r12, r22
+        c1 = np.maximum(l1, MIN_EIGENVALUE)
+        c2 = np.maximum(l2, MIN_EIGENVALUE)
+        gap = l2 - l1
+        distinct = gap > 0
+        safe = np.where(distinct, gap, 1.0)
+        # c1 P1 + c2 P2 written out; equal eigenvalues (R = m I) give c1 I.
+        a11 = np.where(distinct, (c1 * (l2 - r11) + c2 * (r11 - l1)) / safe, c1)
+        a22 = np.where(distinct, (c1 * (l2 - r22) + c2 * (r22 - l1)) / safe, c1)
+        a12 = np.where(distinct, (c2 - c1) * r12 / safe, 0.0)
+    return (np.where(bad, a11, r11), np.where(bad, a12, r12), np.where(bad, a22, r22))
+
+
+def _standard(r, c, s, var_r, var_a):
+    r2 = r * r
+    return (var_r * c * c + r2 * var_a * s * s, (var_r - r2 * var_a) * s * c,
+            var_r * s * s + r2 * var_a * c * c)
+
+
+def _unbiased(r, c, s, var_r, var_a):
+    """Mo et al. 1998 Eq. 7a-c (2-D: lambda' = lambda**4 = exp(-2 var_a))."""
+    lam2_inv = np.exp(var_a)  # lambda**-2
+    lam_p = np.exp(-2.0 * var_a)
+    r2 = r * r
+    c2 = c * c - s * s
+    s2 = 2.0 * s * c
+    half = 0.5 * (r2 + var_r)
+    k = (lam2_inv - 2.0) * r2
+    return (k * c * c + half * (1.0 + lam_p * c2), k * c * s + half * lam_p * s2,
+            k * s * s + half * (1.0 - lam_p * c2))
+
+
+def _debiased(r, c, s, var_r, var_a):
+    """Lerro & Bar-Shalom 1993 Eqs. 13a-c."""
+    e2 = np.exp(-2.0 * var_a)
+    ch2, ch1 = np.cosh(2.0 * var_a), np.cosh(var_a)
+    sh2, sh1 = np.sinh(2.0 * var_a), np.sinh(var_a)
+    r2 = r * r
+    cc, ss = c * c, s * s
+    r11 = (r2 * e2 * (cc * (ch2 - ch1) + ss * (sh2 - sh1))
+           + var_r * e2 * (cc * (2.0 * ch2 - ch1) + ss * (2.0 * sh2 - sh1)))
+    r22 = (r2 * e2 * (ss * (ch2 - ch1) + cc * (sh2 - sh1))
+           + var_r * e2 * (ss * (2.0 * ch2 - ch1) + cc * (2.0 * sh2 - sh1)))
+    r12 = s * c * np.exp(-4.0 * var_a) * (var_r + (r2 + var_r) * (1.0 - np.exp(var_a)))
+    return r11, r12, r22
+
+
+def polar_to_cartesian(r: np.ndarray, a: np.ndarray, sigma_r: float, sigma_a: float,
+                       method: str = "unbiased") -> tuple[np.ndarray, np.ndarray]:
+    """Convert range ``r`` (m) and bearing ``a`` (rad, CCW) to ``(z (..., 2), R (..., 2, 2))``.
+
+    ``r`` and ``a`` broadcast against each other; NaN ranges give NaN outputs.
+    """
+    if method not in METHODS:
+        raise ValueError(f"unknown conversion {method!r}; expected one of {', '.join(METHODS)}")
+    if not (sigma_r >= 0.0 and sigma_a >= 0.0):
+        raise ValueError(f"sigmas must be >= 0, got sigma_r={sigma_r!r}, sigma_a={sigma_a!r}")
+    r, a = np.broadcast_arrays(np.asarray(r, dtype=float), np.asarray(a, dtype=float))
+    c, s = np.cos(a), np.sin(a)
+    var_r, var_a = float(sigma_r) ** 2, float(sigma_a) ** 2
+    z = np.empty((*r.shape, 2))
+    if method == "unbiased":
+        inv_lam = np.exp(0.5 * var_a)
+        z[..., 0] = inv_lam * r * c
+        z[..., 1] = inv_lam * r * s
+    elif method == "debiased":
+        k = 1.0 - (np.exp(-var_a) - np.exp(-0.5 * var_a))  # x_d = r c - mu_x
+        z[..., 0] = k * r * c
+        z[..., 1] = k * r * s
+    else:
+        z[..., 0] = r * c
+        z[..., 1] = r * s
+    if method == "identity":
+        one, zero = np.ones(r.shape), np.zeros(r.shape)
+        return z, stack2x2(one, zero, zero, one)
+    r11, r12, r22 = {"unbiased": _unbiased, "standard": _standard,
+                     "debiased": _debiased}[method](r, c, s, var_r, var_a)
+    r11, r12, r22 = clamp_spd(r11, r12, r22)
+    return z, stack2x2(r11, r12, r12, r22)

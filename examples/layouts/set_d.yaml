@@ -1,0 +1,8 @@
+# Study set (d): two symmetric RADARs at ±β plus one laser fixed forward (spec §9 E5).
+# avoidance.r_a_m: see set_a.yaml.
+airframe: {speed_mps: 12, max_yaw_rate_dps: 168}
+avoidance: {r_a_m: 20}
+sensors:
+  - {id: radar_l, kind: radar, mount_yaw_deg: 20, range_m: 120, fov_deg: 20, accuracy_m: 0.22}
+  - {id: radar_r, kind: radar, mount_yaw_deg: -20, range_m: 120, fov_deg: 20, accuracy_m: 0.22}
+  - {id: laser_f, kind: laser, mount_yaw_deg: 0, range_m: 100}

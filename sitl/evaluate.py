@@ -1,0 +1,43 @@
+"""Judge candidate layouts on a scenario set: the (scenario x layout) batch of the optimiser.
+
+One call runs every layout on every scenario as one lock-step batch (lanes ordered
+layout-major: lane l*n + j is layout l on scenario j), with scenario j's noise key on
+all its lanes (common random numbers: layouts differ only by their layout).
+
+Symmetric sets (spec §9 E5): a layout file's sensors mounted left of the nose (yaw > 0)
+take +β, those right of it (yaw < 0) take −β, and a forward sensor (yaw = 0) stays
+fixed; ``symmetric_yaws`` builds the (L, S) yaw array for a list of β.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from companion.config import Config
+from sitl.fastsim import DEFAULT_SETTINGS, RunResult, SimSettings, run
+from sitl.metrics import Summary, Zones, summarise
+from sitl.scenarios import ScenarioSet
+
+
+def symmetric_yaws(cfg: Config, betas_rad: np.ndarray) -> np.ndarray:
+    """(L, S) mount yaws: ±β on the paired sensors, forward ones unchanged."""
+    sign = np.sign([s.mount_yaw_rad for s in cfg.sensors])
+    if not np.any(sign):
+        raise ValueError("the layout has no ±β sensor pair (every sensor faces forward)")
+    betas = np.asarray(betas_rad, dtype=float)[:, None]
+    return np.where(sign == 0.0, 0.0, sign * betas)
+
+
+def evaluate(cfg: Config, scenarios: ScenarioSet, yaws: np.ndarray,
+             settings: SimSettings = DEFAULT_SETTINGS) -> tuple[list[Summary], RunResult]:
+    """Summaries (one per layout row of ``yaws`` (L, S)) and the raw batch result."""
+    yaws = np.atleast_2d(np.asarray(yaws, dtype=float))
+    n, layouts = scenarios.n, yaws.shape[0]
+    world = scenarios.world.take(np.tile(np.arange(n), layouts))
+    res = run(world, cfg, scenarios.noise_keys * layouts, np.repeat(yaws, n, axis=0), settings)
+    out = []
+    for lay in range(layouts):
+        sl = slice(lay * n, (lay + 1) * n)
+        z = Zones(res.zones.r_c[sl], res.zones.r_s[sl], res.zones.r_a[sl])
+        out.append(summarise(res.d_min[sl], z, res.valid[sl]))
+    return out, res

@@ -1,0 +1,134 @@
+"""``sitl scenarios``, ``sitl study`` and ``sitl landscape``: the fast-time simulator's commands.
+
+Registered on the ``sitl`` parser by ``register``; each handler prints a table (or one
+JSON object with ``--json``) and writes its figures under ``out/`` unless told otherwise.
+Bad input (a missing or invalid layout file, a bad size) exits with code 2 and a message.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+from companion.config import ConfigError, load_config
+from sitl.fastsim import SimSettings, layout_yaws, run
+from sitl.metrics import collisions, summarise
+from sitl.plots import save_trajectories
+from sitl.scenarios import generate
+from sitl.studies.e1_yaw_rate import SPEEDS_MPS, run_e1
+from sitl.studies.e2_conversion import run_e2
+from sitl.studies.e3_range import RANGES_M, run_e3
+from sitl.studies.e4_fov import FOVS_DEG, run_e4
+from sitl.studies.encounter import table
+from sitl.studies.landscape import run_landscape
+
+
+def _floats(text: str) -> tuple[float, ...]:
+    try:
+        return tuple(float(v) for v in text.split(",") if v.strip())
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {text!r}") from exc
+
+
+def _positive(text: str) -> int:
+    v = int(text)
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
+    return v
+
+
+def _emit(result: dict[str, Any], as_json: bool, text: str) -> None:
+    print(json.dumps(result) if as_json else text)
+
+
+def cmd_scenarios(args: argparse.Namespace) -> int:
+    cfg = load_config(args.layout)
+    scen = generate(args.n, args.seed, cfg)
+    res = run(scen.world, cfg, scen.noise_keys, layout_yaws(cfg, scen.n),
+              SimSettings(record=args.plot is not None))
+    summary = summarise(res.d_min, res.zones, res.valid)
+    if args.plot is not None:
+        failed = collisions(res.d_min, res.zones, res.valid)
+        for j in range(scen.n):
+            verdict = "COLLISION" if failed[j] else "avoided"
+            save_trajectories(Path(args.plot) / f"scenario_{j:03d}.png",
+                              [(scen.world, res, j, None)], SimSettings().dt,
+                              f"{Path(args.layout).name}, seed {args.seed}, scenario {j} "
+                              f"({scen.shapes[j]}, V {scen.world.speed[j]:.1f} m/s): {verdict}")
+    d = summary.as_dict()
+    text = "\n".join([f"layout {args.layout}, {scen.n} scenarios, seed {args.seed}",
+                      f"metric (Eq. 9)  {d['metric']:.3f}",
+                      f"failures        {d['failures']}/{d['n']}",
+                      f"close calls     {d['close_calls']}/{d['n']}",
+                      f"success rate    {d['success_rate']:.3f}"]
+                     + ([f"figures in {args.plot}/"] if args.plot is not None else []))
+    _emit(d, args.json, text)
+    return 0
+
+
+def cmd_study(args: argparse.Namespace) -> int:
+    out = Path(args.out) / args.name
+    if args.name == "e1":
+        result = run_e1(out, speeds=args.speeds or SPEEDS_MPS, tol_dps=args.tol)
+    elif args.name == "e2":
+        result = run_e2(out, runs=args.runs, scans=args.scans)
+    elif args.name == "e3":
+        result = run_e3(out, ranges=args.ranges or RANGES_M)
+    else:
+        result = run_e4(out, fovs=args.fovs or FOVS_DEG)
+    _emit(result, args.json, f"study {args.name}\n{table(result['rows'])}\nfigures in {out}/")
+    return 0
+
+
+def cmd_landscape(args: argparse.Namespace) -> int:
+    result = run_landscape(Path(args.out), args.set, n=args.n, seed=args.seed,
+                           step_deg=args.step, layout=args.layout)
+    _emit(result, args.json, f"landscape of set ({args.set}), {args.n} scenarios\n"
+          f"{table(result['rows'])}\nfigure in {args.out}/")
+    return 0
+
+
+def _guard(handler):
+    def wrapped(args: argparse.Namespace) -> int:
+        try:
+            return handler(args)
+        except (ConfigError, OSError) as exc:
+            print(f"sitl {args.command}: {exc}", file=sys.stderr)
+            return 2
+    return wrapped
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add the fast-time commands to the ``sitl`` parser's subcommands."""
+    p = sub.add_parser("scenarios", help="run a seeded set of random collision-leading scenarios")
+    p.add_argument("--layout", required=True, type=Path, help="layout/config YAML")
+    p.add_argument("--n", type=_positive, default=50)
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--json", action="store_true")
+    p.add_argument("--plot", metavar="DIR", help="write one trajectory PNG per scenario")
+    p.set_defaults(func=_guard(cmd_scenarios))
+
+    p = sub.add_parser("study", help="run one of the study's experiments E1-E4")
+    p.add_argument("name", choices=("e1", "e2", "e3", "e4"))
+    p.add_argument("--json", action="store_true")
+    p.add_argument("--out", default="out/study", help="figure folder (default out/study)")
+    p.add_argument("--speeds", type=_floats, help="e1: speeds in m/s (default 8,...,15)")
+    p.add_argument("--tol", type=float, default=1.0, help="e1: ω bisection tolerance, °/s")
+    p.add_argument("--runs", type=_positive, default=100, help="e2: Monte-Carlo runs")
+    p.add_argument("--scans", type=_positive, default=250, help="e2: scans per run")
+    p.add_argument("--ranges", type=_floats, help="e3: sensor ranges in m")
+    p.add_argument("--fovs", type=_floats, help="e4: FOVs in degrees (0 = fixed laser)")
+    p.set_defaults(func=_guard(cmd_study))
+
+    p = sub.add_parser("landscape", help="metric f(β) of a symmetric set over β = 0...70°")
+    p.add_argument("--set", default="a", choices=("a", "b", "c", "d"))
+    p.add_argument("--layout", type=Path, help="override the set's layout file")
+    p.add_argument("--n", type=_positive, default=50)
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--step", type=float, default=2.0, help="β grid step in degrees")
+    p.add_argument("--json", action="store_true")
+    p.add_argument("--out", default="out/landscape")
+    p.set_defaults(func=_guard(cmd_landscape))

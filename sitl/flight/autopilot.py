@@ -1,0 +1,316 @@
+"""The SITL's low-level fixed-wing autopilot: attitude, TECS-lite energy, and course loops.
+
+It plays the part of ArduPlane's inner loops (AP_RollController / AP_PitchController /
+AP_TECS / the guided-heading PID) closely enough for the companion's setpoints to have the
+same effect: a bank demand is flown at once, ``GUIDED_CHANGE_HEADING`` turns with a bank
+limit derived from a lateral-acceleration cap, altitude and airspeed are traded through total
+energy (throttle) and energy balance (pitch). It is NOT a port of ArduPilot's code.
+
+Layers (each runs at the autopilot rate, see ``FlightSim``):
+
+- lateral: roll override (SET_ATTITUDE_TARGET) > navigation roll (L1) > course/heading hold;
+- longitudinal: pitch override > TECS-lite pitch; throttle override > TECS-lite throttle;
+- inner: roll-rate and pitch-attitude loops with gain scheduling on airspeed and
+  conditional-integration anti-windup (an integrator stops when its output saturates in the
+  direction it is pushing).
+
+All setters validate: a non-finite target raises ``ValueError`` and in-range clamping keeps
+every demand inside the envelope in ``AutopilotParams``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from sitl.flight.aircraft import AircraftState, Controls
+
+G = 9.80665
+_PI = math.pi
+_MIN_ROLL_LIMIT = math.radians(25.0)  # ArduPlane keeps at least this much bank authority
+
+
+def wrap_pi(a: float) -> float:
+    """Angle in [-pi, pi]."""
+    return (a + _PI) % (2.0 * _PI) - _PI
+
+
+def _clip(x: float, lo: float, hi: float) -> float:
+    return lo if x < lo else hi if x > hi else x
+
+
+def _finite(name: str, v: float) -> float:
+    if not math.isfinite(v):
+        raise ValueError(f"{name} must be finite, got {v!r}")
+    return float(v)
+
+
+@dataclass(frozen=True)
+class AutopilotParams:
+    """Envelope and gains. Names in comments are the nearest ArduPlane parameters.
+
+    Gains are for the project's smalluav model at the reference speed ``v_ref_mps`` and are
+    scheduled with airspeed; see docs/jsbsim_sitl.md for how they were chosen.
+    """
+
+    roll_limit_rad: float = math.radians(45.0)  # ROLL_LIMIT_DEG
+    pitch_max_rad: float = math.radians(20.0)  # PTCH_LIM_MAX_DEG
+    pitch_min_rad: float = math.radians(-25.0)  # PTCH_LIM_MIN_DEG
+    airspeed_min_mps: float = 9.0  # AIRSPEED_MIN
+    airspeed_max_mps: float = 25.0  # AIRSPEED_MAX
+    v_ref_mps: float = 12.0
+    # roll: angle -> rate demand -> aileron
+    roll_tau_s: float = 0.35  # RLL2SRV_TCONST
+    roll_rate_max: float = math.radians(90.0)  # RLL_RATE_MAX
+    roll_ff: float = 0.8  # aileron per rad/s of rate demand at v_ref (RLL_RATE_FF)
+    roll_kp: float = 0.15  # aileron per rad/s rate error (RLL_RATE_P)
+    roll_ki: float = 0.7  # aileron per rad of integrated roll-rate error (RLL_RATE_I)
+    yaw_damp: float = 0.15  # rudder per rad/s of uncoordinated yaw rate (YAW2SRV_DAMP)
+    # pitch: attitude -> elevator
+    pitch_kp: float = 1.6  # elevator per rad (PTCH_RATE_P-ish, attitude form)
+    pitch_kq: float = 0.25  # elevator per rad/s of pitch-rate error
+    pitch_ki: float = 1.0  # elevator per rad*s
+    # TECS-lite (TECS_*): errors in flight-path units (energy rate / (g V))
+    alt_tau_s: float = 4.0  # TECS_TIME_CONST
+    speed_tau_s: float = 2.5
+    climb_max_mps: float = 4.0  # TECS_CLMB_MAX
+    sink_max_mps: float = 2.5  # TECS_SINK_MAX
+    accel_max_mps2: float = 1.5
+    thr_ff: float = 1.8  # throttle per rad of demanded energy rate (climb angle)
+    thr_kp: float = 1.2  # TECS_THR_DAMP-ish
+    thr_ki: float = 0.8  # TECS_INTEG_GAIN (throttle)
+    thr_bank: float = 0.25  # TECS_RLL2THR: throttle per (1/cos(phi) - 1)
+    bal_kp: float = 0.6  # TECS_PTCH_DAMP-ish
+    bal_ki: float = 0.8  # TECS_INTEG_GAIN (pitch)
+    vdot_tau_s: float = 0.3  # low-pass on the airspeed derivative
+    # course hold (GUIDED_* heading PID)
+    course_kp: float = 1.3  # turn-rate demand per rad of course error (1/s)
+    course_kd: float = 0.15  # s: damping on the measured turn rate
+
+
+class LowLevelAutopilot:
+    """Turns targets into ``Controls``. One instance per aircraft; ``update`` every tick.
+
+    ``update`` returns the same ``Controls`` object every call (no per-tick allocation):
+    copy it if you keep it.
+    """
+
+    def __init__(self, params: AutopilotParams | None = None) -> None:
+        self.p = params or AutopilotParams()
+        self._out = Controls()
+        self._airspeed = self.p.v_ref_mps
+        self._altitude = 100.0
+        self._course: float | None = None
+        self._course_is_heading = False
+        self._bank_limit = self.p.roll_limit_rad
+        self._nav_roll = 0.0
+        self._roll_override: float | None = None
+        self._pitch_override: float | None = None
+        self._throttle_override: float | None = None
+        self.reset(None, None)
+
+    # ---- targets ----------------------------------------------------------------------------
+
+    def reset(self, state: AircraftState | None, trim: Controls | None) -> None:
+        """Start bumplessly from a trimmed state: hold its altitude, airspeed and course."""
+        self._i_roll = trim.aileron if trim else 0.0
+        self._i_pitch = trim.elevator if trim else 0.0
+        self._i_thr = trim.throttle if trim else 0.4
+        self._i_bal = state.pitch_rad if state else 0.0
+        self._rudder_trim = trim.rudder if trim else 0.0
+        self._v_prev: float | None = None
+        self._v_lp = state.airspeed_mps if state else self.p.v_ref_mps
+        self._vdot = 0.0
+        self._roll_override = self._pitch_override = self._throttle_override = None
+        if state is not None:
+            self._altitude = state.alt_m
+            self._airspeed = _clip(state.airspeed_mps, self.p.airspeed_min_mps,
+                                   self.p.airspeed_max_mps)
+            self.set_course(state.course_rad, self.p.roll_limit_rad)
+        self.demand_roll = 0.0
+        self.demand_pitch = 0.0
+
+    def set_airspeed(self, v_mps: float) -> None:
+        """Airspeed target, clamped to [airspeed_min, airspeed_max]."""
+        self._airspeed = _clip(_finite("airspeed", v_mps), self.p.airspeed_min_mps,
+                               self.p.airspeed_max_mps)
+
+    def set_altitude(self, alt_m: float) -> None:
+        """Altitude target, metres above mean sea level (same datum as ``AircraftState``)."""
+        self._altitude = _finite("altitude", alt_m)
+
+    def set_course(self, course_rad: float, bank_limit_rad: float | None = None,
+                   use_heading: bool = False) -> None:
+        """Hold a ground course (or the heading, ``use_heading``) turning at most ``bank_limit``.
+
+        This is the lateral base mode that ``MAV_CMD_GUIDED_CHANGE_HEADING`` maps to; use
+        ``bank_limit_for_lateral_accel`` for its param3. Replaces any navigation roll.
+        """
+        self._course = _finite("course", course_rad) % (2.0 * _PI)
+        lim = self.p.roll_limit_rad if bank_limit_rad is None else _finite("bank", bank_limit_rad)
+        self._bank_limit = _clip(abs(lim), 0.0, self.p.roll_limit_rad)
+        self._course_is_heading = use_heading
+
+    def set_nav_roll(self, roll_rad: float) -> None:
+        """Lateral base mode driven by navigation (L1): fly this bank until told otherwise."""
+        self._course = None
+        self._nav_roll = _clip(_finite("nav roll", roll_rad), -self.p.roll_limit_rad,
+                               self.p.roll_limit_rad)
+
+    def set_roll(self, roll_rad: float) -> None:
+        """Roll override (SET_ATTITUDE_TARGET), clamped to the roll limit; wins over the base
+        lateral mode until ``clear_attitude_override``."""
+        self._roll_override = _clip(_finite("roll", roll_rad), -self.p.roll_limit_rad,
+                                    self.p.roll_limit_rad)
+
+    def set_pitch(self, pitch_rad: float) -> None:
+        """Pitch override (SET_ATTITUDE_TARGET), clamped to the pitch limits; replaces TECS
+        pitch (TECS keeps the throttle) until ``clear_attitude_override``."""
+        self._pitch_override = _clip(_finite("pitch", pitch_rad), self.p.pitch_min_rad,
+                                     self.p.pitch_max_rad)
+
+    def set_throttle(self, throttle: float) -> None:
+        """Throttle override in [0, 1] (SET_ATTITUDE_TARGET thrust)."""
+        self._throttle_override = _clip(_finite("throttle", throttle), 0.0, 1.0)
+
+    def clear_attitude_override(self) -> None:
+        """Drop roll/pitch/throttle overrides; the base modes and TECS take over again."""
+        self._roll_override = self._pitch_override = self._throttle_override = None
+
+    @property
+    def controls(self) -> Controls:
+        """The controls of the last ``update`` (for SERVO_OUTPUT_RAW-style telemetry)."""
+        return self._out
+
+    @property
+    def targets(self) -> dict[str, float | None]:
+        """Current targets, for telemetry (NAV_CONTROLLER_OUTPUT) and tests."""
+        return {
+            "airspeed_mps": self._airspeed,
+            "altitude_m": self._altitude,
+            "course_rad": self._course,
+            "bank_limit_rad": self._bank_limit,
+            "roll_override_rad": self._roll_override,
+            "pitch_override_rad": self._pitch_override,
+            "throttle_override": self._throttle_override,
+        }
+
+    # ---- the loops --------------------------------------------------------------------------
+
+    def _course_roll(self, s: AircraftState, v: float, course: float) -> float:
+        p = self.p
+        cur = s.yaw_rad if self._course_is_heading else s.course_rad
+        err = wrap_pi(course - cur)
+        # measured turn rate (Euler yaw rate) damps the loop
+        cp = math.cos(s.pitch_rad)
+        psidot = (s.q_rad_s * math.sin(s.roll_rad) + s.r_rad_s * math.cos(s.roll_rad)) / (
+            cp if cp > 0.2 else 0.2)
+        omega = p.course_kp * err - p.course_kd * psidot
+        roll = math.atan(v * omega / G)
+        return _clip(roll, -self._bank_limit, self._bank_limit)
+
+    def update(self, s: AircraftState, dt: float) -> Controls:
+        """One autopilot tick of ``dt`` seconds: read the state, return the controls."""
+        p = self.p
+        v = s.airspeed_mps if s.airspeed_mps > 3.0 else 3.0
+        # airspeed derivative, low-passed (the TECS kinetic-energy rate)
+        if self._v_prev is not None and dt > 0.0:
+            a = dt / (p.vdot_tau_s + dt)
+            self._vdot += a * ((s.airspeed_mps - self._v_prev) / dt - self._vdot)
+        self._v_prev = s.airspeed_mps
+        phi = s.roll_rad
+        cphi = math.cos(phi)
+        if cphi < 0.2:
+            cphi = 0.2
+
+        # ---- lateral demand
+        if self._roll_override is not None:
+            roll_dem = self._roll_override
+        elif self._course is not None:
+            roll_dem = self._course_roll(s, v, self._course)
+        else:
+            roll_dem = self._nav_roll
+        # ArduPlane's load-factor roll limit (Plane::update_load_factor): never demand more
+        # bank than (V / V_min)^2 g of lift allows, and always allow 25 degrees
+        self._v_lp += (dt / (p.vdot_tau_s + dt)) * (s.airspeed_mps - self._v_lp)
+        n_max = (self._v_lp / p.airspeed_min_mps) ** 2
+        lim = max(math.acos(1.0 / n_max) if n_max > 1.0 else 0.0, _MIN_ROLL_LIMIT)
+        roll_dem = _clip(roll_dem, -lim, lim)
+        self.demand_roll = roll_dem
+
+        # ---- TECS-lite
+        h_err = self._altitude - s.alt_m
+        hdot_dem = _clip(h_err / p.alt_tau_s, -p.sink_max_mps, p.climb_max_mps)
+        v_dem = self._airspeed
+        vdot_dem = _clip((v_dem - s.airspeed_mps) / p.speed_tau_s, -p.accel_max_mps2,
+                         p.accel_max_mps2)
+        gam_dem = hdot_dem / v
+        acc_dem = vdot_dem / G
+        gam_err = gam_dem - s.climb_mps / v
+        acc_err = acc_dem - self._vdot / G
+        e_tot = gam_err + acc_err
+        e_bal = gam_err - acc_err
+
+        if self._throttle_override is not None:
+            thr = self._throttle_override
+        else:
+            thr_raw = (self._i_thr + p.thr_ff * (gam_dem + acc_dem) + p.thr_kp * e_tot
+                       + p.thr_bank * (1.0 / cphi - 1.0))
+            thr = _clip(thr_raw, 0.0, 1.0)
+            if (thr_raw < 1.0 or e_tot < 0.0) and (thr_raw > 0.0 or e_tot > 0.0):
+                self._i_thr = _clip(self._i_thr + p.thr_ki * e_tot * dt, 0.0, 1.0)
+
+        if self._pitch_override is not None:
+            pitch_dem = self._pitch_override
+        else:
+            raw = self._i_bal + (gam_dem - acc_dem) + p.bal_kp * e_bal
+            pitch_dem = _clip(raw, p.pitch_min_rad, p.pitch_max_rad)
+            if (raw < p.pitch_max_rad or e_bal < 0.0) and (raw > p.pitch_min_rad or e_bal > 0.0):
+                self._i_bal = _clip(self._i_bal + p.bal_ki * e_bal * dt, p.pitch_min_rad,
+                                    p.pitch_max_rad)
+        self.demand_pitch = pitch_dem
+
+        # ---- roll: angle -> rate -> aileron, scheduled by V_ref / V (rate per aileron ~ V)
+        sched_r = p.v_ref_mps / v
+        roll_err = roll_dem - phi
+        p_dem = _clip(roll_err / p.roll_tau_s, -p.roll_rate_max, p.roll_rate_max)
+        ail_raw = self._i_roll + sched_r * (p.roll_ff * p_dem + p.roll_kp * (p_dem - s.p_rad_s))
+        ail = _clip(ail_raw, -1.0, 1.0)
+        # integrate the RATE error (as AP_RollController does): it trims out the steady aileron
+        # a banked turn needs without winding up while the rate loop is still rolling in
+        rate_err = p_dem - s.p_rad_s
+        if (ail_raw < 1.0 or rate_err < 0.0) and (ail_raw > -1.0 or rate_err > 0.0):
+            self._i_roll = _clip(self._i_roll + sched_r * p.roll_ki * rate_err * dt, -0.5, 0.5)
+
+        # ---- pitch: attitude -> elevator (+elevator = nose down), scheduled by (V_ref / V)^2
+        sched_p = sched_r * sched_r
+        # coordinated-turn pitch rate, so the q damping does not fight a level turn
+        q_ff = G / v * math.sin(phi) * math.tan(phi) if abs(phi) < 1.4 else 0.0
+        pitch_err = pitch_dem - s.pitch_rad
+        ele_raw = self._i_pitch - sched_p * (p.pitch_kp * pitch_err
+                                            - p.pitch_kq * (s.q_rad_s - q_ff))
+        ele = _clip(ele_raw, -1.0, 1.0)
+        if (ele_raw < 1.0 or pitch_err > 0.0) and (ele_raw > -1.0 or pitch_err < 0.0):
+            self._i_pitch = _clip(self._i_pitch - sched_p * p.pitch_ki * pitch_err * dt,
+                                  -1.0, 1.0)
+
+        # ---- yaw damper toward the coordinated yaw rate (+rudder = nose left)
+        r_coord = G / v * math.sin(phi)
+        rud = _clip(self._rudder_trim + p.yaw_damp * (s.r_rad_s - r_coord), -1.0, 1.0)
+
+        out = self._out
+        out.aileron = ail
+        out.elevator = ele
+        out.rudder = rud
+        out.throttle = thr
+        return out
+
+
+def bank_limit_for_lateral_accel(a_lat_mps2: float, roll_limit_rad: float) -> float:
+    """ArduPlane's reading of GUIDED_CHANGE_HEADING param3: a lateral-acceleration cap.
+
+    ``atan(a/g)``, at least 0.05 (ArduPlane's floor, applied to the acceleration) and at most
+    the roll limit.
+    """
+    a = _finite("lateral acceleration", a_lat_mps2)
+    return min(math.atan(max(abs(a), 0.05) / G), roll_limit_rad)

@@ -1,0 +1,89 @@
+"""``sitl autopilot``: the emulated ArduPlane in real time, for ground stations and companions.
+
+Runs until SIGINT/SIGTERM, then closes its sockets and the truth log. ``--gcs`` and
+``--companion`` take ArduPilot SITL-style endpoints (``udp:HOST:PORT`` sends to a client
+listening there, ``udpin:HOST:PORT`` listens); ``--speedup K`` runs the clock K times faster.
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+from pathlib import Path
+
+from sitl.mavsim.harness import Sitl, SitlConfig
+from sitl.mavsim.links import EndpointError
+from sitl.mavsim.missions import MissionFileError, load_mission
+from sitl.mavsim.plane import MODE_NAMES
+from sitl.world import Circle
+
+MODES_BY_NAME = {name: num for num, name in MODE_NAMES.items()}
+
+
+def _circle(text: str) -> Circle:
+    """``NORTH,EAST,RADIUS[,VN,VE]`` in metres and m/s (local frame about home)."""
+    try:
+        vals = [float(v) for v in text.split(",")]
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"obstacle {text!r}: numbers expected") from exc
+    if len(vals) not in (3, 5) or vals[2] <= 0:
+        raise argparse.ArgumentTypeError(
+            f"obstacle {text!r}: expected NORTH,EAST,RADIUS[,VN,VE] with RADIUS > 0")
+    vn, ve = (vals[3], vals[4]) if len(vals) == 5 else (0.0, 0.0)
+    return Circle(x=vals[1], y=vals[0], radius=vals[2], vx=ve, vy=vn)
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("autopilot", help="run the MAVLink SITL vehicle in real time",
+                       description=__doc__)
+    p.add_argument("--mission", type=Path, help="QGroundControl .plan or QGC WPL 110 file")
+    p.add_argument("--gcs", default="udp:127.0.0.1:14550", help="ground-station endpoint")
+    p.add_argument("--companion", default="udp:127.0.0.1:14560", help="companion endpoint")
+    p.add_argument("--speedup", type=float, default=1.0, help="clock speed-up factor K")
+    p.add_argument("--mode", choices=sorted(MODES_BY_NAME), help="initial flight mode")
+    p.add_argument("--obstacle", type=_circle, action="append", default=[],
+                   metavar="N,E,R[,VN,VE]", help="circular obstacle (repeatable)")
+    p.add_argument("--truth-log", type=Path, default=Path("out/sitl/truth.jsonl"),
+                   help="JSON-lines truth log of vehicle and obstacles")
+    p.add_argument("--duration", type=float, default=float("inf"),
+                   help="stop after this many simulated seconds")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    if not args.speedup > 0:
+        print(f"sitl autopilot: --speedup must be > 0, got {args.speedup}", file=sys.stderr)
+        return 2
+    try:
+        mission = tuple(load_mission(args.mission)) if args.mission else ()
+    except MissionFileError as exc:
+        print(f"sitl autopilot: {exc}", file=sys.stderr)
+        return 2
+    config = SitlConfig(mission=mission, obstacles=tuple(args.obstacle),
+                        initial_mode=MODES_BY_NAME[args.mode] if args.mode else None,
+                        truth_log=args.truth_log)
+    sitl = Sitl(config)
+    try:
+        sitl.add_udp("gcs", args.gcs)
+        sitl.add_udp("companion", args.companion)
+    except (EndpointError, OSError) as exc:
+        sitl.close()
+        print(f"sitl autopilot: {exc}", file=sys.stderr)
+        return 2
+    stop = {"now": False}
+
+    def _stop(signum: int, frame: object) -> None:
+        stop["now"] = True
+
+    signal.signal(signal.SIGINT, _stop)
+    signal.signal(signal.SIGTERM, _stop)
+    print(f"sitl autopilot: GCS {args.gcs}, companion {args.companion}, "
+          f"speedup {args.speedup:g}, mode {MODE_NAMES[sitl.vehicle.mode]}, "
+          f"{len(mission) - 1 if mission else 0} mission items", flush=True)
+    try:
+        sitl.run_realtime(lambda: stop["now"], args.speedup, args.duration)
+    finally:
+        sitl.close()
+    print(f"sitl autopilot: stopped at t={sitl.t_s:.1f} s", flush=True)
+    return 0

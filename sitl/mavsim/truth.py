@@ -1,0 +1,89 @@
+"""The SITL's obstacles and its truth log (what really happened, for scoring and plots).
+
+Obstacles are the fast-time simulator's: ``sitl.world.Circle`` (x east, y north, radius,
+constant velocity) stacked into a one-lane ``sitl.world.Obstacles``, queried with the same
+``centre_distance`` the metrics use, so a SITL flight and a fast-time run score the same
+geometry the same way.
+
+The log is JSON lines (one object per record, ``truth_rate_hz``): vehicle truth from the
+flight model (local north/east/alt, lat/lon, attitude, speeds, mode, armed), every
+obstacle's centre at that time, and the clearance to the nearest obstacle surface
+(null without obstacles).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import IO
+
+import numpy as np
+
+from sitl.flight.aircraft import AircraftState
+from sitl.world import Circle, Lane, Obstacles, build_world, centre_distance
+
+
+def obstacles_of(circles: tuple[Circle, ...]) -> Obstacles:
+    """One lane of obstacles (the world needs a path; the SITL's path is its mission)."""
+    return build_world([Lane(obstacles=circles, waypoints=((0.0, 0.0),), speed=0.0)]).obstacles
+
+
+def clearance_m(state: AircraftState, obstacles: Obstacles, centres: np.ndarray) -> float:
+    """Distance from the aircraft to the nearest obstacle surface (inf if none; < 0 inside).
+
+    ``centres`` is ``obstacles.at(state.t_s)``.
+    """
+    pos = np.array([[state.east_m, state.north_m]])
+    d = centre_distance(pos, centres, obstacles.valid)[0] - obstacles.radius[0]
+    return float(d.min())
+
+
+class TruthLog:
+    """Writes one JSON object per ``1 / rate_hz`` seconds of simulated time."""
+
+    def __init__(self, path: str | Path, obstacles: Obstacles, rate_hz: float = 10.0) -> None:
+        if not (math.isfinite(rate_hz) and rate_hz > 0):
+            raise ValueError(f"truth log rate must be > 0 Hz, got {rate_hz}")
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._fh: IO[str] = self.path.open("w", encoding="utf-8")
+        self.obstacles = obstacles
+        self.period = 1.0 / rate_hz
+        self._next = 0.0
+        self.records = 0
+
+    def record(self, state: AircraftState, mode: int, armed: bool) -> None:
+        if state.t_s < self._next:
+            return
+        self._next = state.t_s + self.period
+        obs = self.obstacles
+        at = obs.at(state.t_s)
+        centres = at[0]
+        rec = {
+            "t": round(state.t_s, 4),
+            "vehicle": {
+                "north_m": state.north_m, "east_m": state.east_m, "alt_m": state.alt_m,
+                "lat_deg": state.lat_deg, "lon_deg": state.lon_deg,
+                "roll_deg": math.degrees(state.roll_rad),
+                "pitch_deg": math.degrees(state.pitch_rad),
+                "yaw_deg": math.degrees(state.yaw_rad),
+                "course_deg": math.degrees(state.course_rad),
+                "airspeed_mps": state.airspeed_mps, "groundspeed_mps": state.groundspeed_mps,
+                "climb_mps": state.climb_mps, "mode": mode, "armed": armed,
+            },
+            "obstacles": [
+                {"id": i, "north_m": float(centres[i, 1]), "east_m": float(centres[i, 0]),
+                 "radius_m": float(obs.radius[0, i])}
+                for i in range(obs.capacity) if obs.valid[0, i]
+            ],
+            "clearance_m": None,
+        }
+        c = clearance_m(state, obs, at)
+        if math.isfinite(c):
+            rec["clearance_m"] = c
+        self._fh.write(json.dumps(rec) + "\n")
+        self.records += 1
+
+    def close(self) -> None:
+        self._fh.close()

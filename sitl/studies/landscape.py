@@ -1,0 +1,34 @@
+"""The metric landscape f(β) of a symmetric sensor set (model.md §9, E5).
+
+f(β) is Eq. 9 summed over one fixed, seeded set of n collision-leading scenarios, for β
+on a grid over [0°, 70°]; every β is judged on the same scenarios and noise (one
+lock-step batch of n x len(grid) lanes). It is multi-modal and noisy, which is why the
+study optimises it with a GA. Figure ``landscape_<set>.png``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from companion.config import load_config
+from sitl.evaluate import evaluate, symmetric_yaws
+from sitl.plots import save_xy
+from sitl.scenarios import generate
+
+LAYOUTS = Path(__file__).resolve().parents[2] / "examples" / "layouts"
+
+
+def run_landscape(out: Path, set_name: str = "a", n: int = 50, seed: int = 1,
+                  step_deg: float = 2.0, layout: Path | None = None) -> dict[str, Any]:
+    cfg = load_config(layout or LAYOUTS / f"set_{set_name}.yaml")
+    betas = np.arange(0.0, 70.0 + 1e-9, step_deg)
+    scenarios = generate(n, seed, cfg)
+    summaries, _ = evaluate(cfg, scenarios, symmetric_yaws(cfg, np.radians(betas)))
+    rows = [{"beta_deg": float(b), **s.as_dict()} for b, s in zip(betas, summaries, strict=True)]
+    save_xy(out / f"landscape_{set_name}.png", betas,
+            {"f(β)": np.array([r["metric"] for r in rows])}, "β [°]", "metric f (Eq. 9)",
+            f"Metric landscape, set ({set_name}), {n} scenarios, seed {seed}")
+    return {"set": set_name, "n": n, "seed": seed, "rows": rows}

@@ -1,0 +1,48 @@
+"""Shared builders for the avoidance tests: ground-truth tracks, paths, ego states."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from companion.avoid.path import PathBatch
+from companion.batch import EgoBatch, TrackBatch
+
+# One obstacle: (x, y, vx, vy, diameter)
+Obstacle = tuple[float, float, float, float, float]
+
+
+def truth_tracks(lanes: Sequence[Sequence[Obstacle]], k: int = 4,
+                 ids: Sequence[Sequence[int]] | None = None,
+                 confirmed: bool = True) -> TrackBatch:
+    """A TrackBatch holding the given obstacles exactly (ground truth), one list per lane."""
+    b = len(lanes)
+    x = np.zeros((b, k, 4))
+    dia = np.full((b, k), np.nan)
+    act = np.zeros((b, k), dtype=bool)
+    tid = np.full((b, k), -1, dtype=np.int64)
+    for i, obstacles in enumerate(lanes):
+        for j, (ox, oy, vx, vy, d) in enumerate(obstacles):
+            x[i, j] = [ox, vx, oy, vy]
+            dia[i, j] = d
+            act[i, j] = True
+            tid[i, j] = ids[i][j] if ids is not None else j
+    return TrackBatch(x=x, P=np.tile(np.eye(4), (b, k, 1, 1)), active=act,
+                      confirmed=act & confirmed, diameter=dia, track_id=tid,
+                      last_update=np.zeros((b, k)))
+
+
+def ego(pos: Sequence[Sequence[float]], heading_deg: Sequence[float],
+        speed: Sequence[float] | float = 12.0) -> EgoBatch:
+    b = len(pos)
+    return EgoBatch(pos=np.asarray(pos, dtype=float),
+                    heading=np.radians(np.asarray(heading_deg, dtype=float)),
+                    speed=np.broadcast_to(np.asarray(speed, dtype=float), (b,)).copy())
+
+
+def path(*lanes: Sequence[Sequence[float]]) -> PathBatch:
+    """A PathBatch from per-lane waypoint lists (padded with the last waypoint)."""
+    w = max(len(p) for p in lanes)
+    wp = np.array([list(p) + [p[-1]] * (w - len(p)) for p in lanes], dtype=float)
+    return PathBatch(wp, np.array([len(p) for p in lanes], dtype=np.int64))

@@ -1,0 +1,91 @@
+"""The ``sitl`` fast-time commands, each run with reduced sizes: JSON keys, sane values,
+figures written, bad input refused."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import pytest
+
+from sitl.cli import main
+
+LAYOUTS = Path(__file__).resolve().parents[1] / "examples" / "layouts"
+
+
+def _json(capsys, argv):
+    assert main(argv) == 0
+    return json.loads(capsys.readouterr().out)
+
+
+def _outcome_rows_are_consistent(rows):
+    for r in rows:
+        assert r["d_min_m"] >= 0.0
+        assert r["breach"] == (r["d_min_m"] < 4.0)  # R_s = 2 m radius + 2 m margin
+        assert r["collision"] == (r["d_min_m"] < 2.0)
+
+
+def test_scenarios_json_and_plots(capsys, tmp_path):
+    argv = ["scenarios", "--layout", str(LAYOUTS / "set_c.yaml"), "--n", "3", "--seed", "4",
+            "--json", "--plot", str(tmp_path)]
+    d = _json(capsys, argv)
+    assert set(d) == {"metric", "failures", "close_calls", "n", "success_rate"}
+    assert d["n"] == 3 and 0 <= d["failures"] <= d["close_calls"] <= 3
+    assert d["success_rate"] == 1.0 - d["failures"] / 3
+    assert sorted(p.name for p in tmp_path.glob("*.png")) == [
+        "scenario_000.png", "scenario_001.png", "scenario_002.png"]
+    assert _json(capsys, argv[:-2])["metric"] == d["metric"]  # same seed, same metric
+
+
+def test_scenarios_refuses_a_bad_layout(capsys, tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("sensors: [{kind: laser, range_m: -3}]\n")
+    assert main(["scenarios", "--layout", str(bad), "--n", "2"]) == 2
+    assert "sensors[0].range_m" in capsys.readouterr().err
+    assert main(["scenarios", "--layout", str(tmp_path / "missing.yaml")]) == 2
+
+
+def test_study_e1_reduced(capsys, tmp_path):
+    d = _json(capsys, ["study", "e1", "--speeds", "8,15", "--tol", "40", "--json",
+                       "--out", str(tmp_path)])
+    rows = d["rows"]
+    assert [r["speed_mps"] for r in rows] == [8.0, 15.0]
+    for r in rows:
+        assert set(r) == {"speed_mps", "min_yaw_rate_dps", "roll_deg"}
+        w = math.radians(r["min_yaw_rate_dps"])
+        assert 5.0 <= r["min_yaw_rate_dps"] <= 360.0
+        assert r["roll_deg"] == round(math.degrees(math.atan(w * r["speed_mps"] / 9.81)), 2)
+    assert (tmp_path / "e1" / "e1_yaw_rate.png").stat().st_size > 0
+
+
+def test_study_e2_reduced(capsys, tmp_path):
+    rows = _json(capsys, ["study", "e2", "--runs", "6", "--scans", "40", "--json",
+                          "--out", str(tmp_path)])["rows"]
+    assert [r["matrix"] for r in rows] == ["unbiased", "standard", "identity"]
+    for r in rows:
+        assert 0.0 < r["rms_x_m"] < 2.0 and 0.0 < r["rms_y_m"] < 2.0
+    assert (tmp_path / "e2" / "e2_conversion.png").exists()
+
+
+@pytest.mark.parametrize(("name", "flag", "key", "values", "figure"), [
+    ("e3", "--ranges", "range_m", "8,120", "e3_range.png"),
+    ("e4", "--fovs", "fov_deg", "0,70", "e4_fov.png"),
+])
+def test_study_e3_e4_reduced(capsys, tmp_path, name, flag, key, values, figure):
+    rows = _json(capsys, ["study", name, flag, values, "--json", "--out", str(tmp_path)])["rows"]
+    assert [r[key] for r in rows] == [float(v) for v in values.split(",")]
+    assert all(set(r) == {key, "d_min_m", "breach", "collision"} for r in rows)
+    _outcome_rows_are_consistent(rows)
+    # E3: seeing further never hurts here; E4: the wide LIDAR sees the crossing sooner.
+    assert rows[1]["d_min_m"] > rows[0]["d_min_m"]
+    assert (tmp_path / name / figure).exists()
+
+
+def test_landscape_reduced(capsys, tmp_path):
+    d = _json(capsys, ["landscape", "--set", "a", "--n", "4", "--step", "35", "--json",
+                       "--out", str(tmp_path)])
+    assert [r["beta_deg"] for r in d["rows"]] == [0.0, 35.0, 70.0]
+    assert all(r["n"] == 4 for r in d["rows"])
+    assert len({r["metric"] for r in d["rows"]}) > 1  # β changes what the lasers see
+    assert (tmp_path / "landscape_a.png").exists()

@@ -1,0 +1,89 @@
+"""The closed loop through the real core: avoidance works, scenarios are collision-leading,
+runs are deterministic, and a lane of a batch equals the same lane run alone."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from companion.config import load_config
+from sitl.evaluate import evaluate, symmetric_yaws
+from sitl.fastsim import SimSettings, run
+from sitl.metrics import collisions
+from sitl.scenarios import Table4, generate
+from sitl.world import Circle, Lane, build_world
+
+LAYOUTS = Path(__file__).resolve().parents[1] / "examples" / "layouts"
+
+
+def _ahead():
+    """Static obstacles dead ahead on a straight path, at three speeds and sizes."""
+    return build_world([Lane((Circle(100, 0, 1.5),), ((400, 0),), 12.0),
+                        Lane((Circle(100, 0, 1.5),), ((400, 0),), 9.0),
+                        Lane((Circle(70, 0, 0.5),), ((400, 0),), 15.0)])
+
+
+@pytest.mark.parametrize("layout", ["laser_forward.yaml", "radar_forward.yaml"])
+def test_a_static_obstacle_dead_ahead_is_avoided(layout):
+    cfg = load_config(LAYOUTS / layout)
+    world = _ahead()
+    keys = np.random.SeedSequence(1).spawn(3)
+    blind = run(world, cfg, keys, settings=SimSettings(avoid=False))
+    assert collisions(blind.d_min, blind.zones, blind.valid).all()  # on a collision course
+    res = run(world, cfg, keys)
+    assert not collisions(res.d_min, res.zones, res.valid).any()
+    assert np.all(res.d_min[:, 0] > res.zones.r_c[:, 0] + 0.5)
+    assert res.d_min[0, 0] > res.zones.r_s[0, 0]  # at 12 m/s it keeps even the safety zone
+    assert np.all(res.t_end < 20.0)  # every lane finished: obstacle passed
+
+
+def test_generated_scenarios_collide_without_avoidance_and_follow_table4():
+    cfg = load_config(LAYOUTS / "set_c.yaml")
+    scen = generate(12, 3, cfg)
+    blind = run(scen.world, cfg, scen.noise_keys, settings=SimSettings(avoid=False))
+    assert collisions(blind.d_min, blind.zones, blind.valid).all()
+    spec, obs = Table4(), scen.world.obstacles
+    counts = obs.valid.sum(axis=1)
+    assert np.all((counts >= 1) & (counts <= 4))
+    r = obs.radius[obs.valid]
+    assert np.all((r >= 0.5) & (r <= 2.0))
+    speeds = np.hypot(obs.vel[..., 0], obs.vel[..., 1])[obs.valid]
+    assert np.all((speeds == 0.0) | ((speeds >= 5.0) & (speeds <= 15.0)))
+    assert np.all((scen.world.speed >= 8.0) & (scen.world.speed <= 15.0))
+    assert set(scen.shapes) <= set(spec.shapes)
+
+
+def test_scenario_sets_are_fixed_by_the_seed_and_prefix_stable():
+    cfg = load_config(LAYOUTS / "set_a.yaml")
+    a, b, c = generate(8, 11, cfg), generate(8, 11, cfg), generate(4, 11, cfg)
+    assert np.array_equal(a.world.obstacles.p0, b.world.obstacles.p0)
+    assert np.array_equal(a.world.obstacles.p0[:4], c.world.obstacles.p0)
+    assert not np.array_equal(a.world.obstacles.p0, generate(8, 12, cfg).world.obstacles.p0)
+    sa, _ = evaluate(cfg, a, symmetric_yaws(cfg, np.radians([20.0])))
+    sb, _ = evaluate(cfg, b, symmetric_yaws(cfg, np.radians([20.0])))
+    assert sa[0].metric == sb[0].metric
+
+
+def test_a_lane_of_a_layout_batch_equals_that_lane_run_alone():
+    cfg = load_config(LAYOUTS / "set_c.yaml")
+    scen = generate(5, 2, cfg)
+    yaws = symmetric_yaws(cfg, np.radians([10.0, 35.0]))
+    summaries, batch = evaluate(cfg, scen, yaws)
+    lane = 5 + 3  # layout 1 (35°), scenario 3
+    alone = run(scen.world.take([3]), cfg, [scen.noise_keys[3]], yaws[1:2])
+    assert np.array_equal(batch.d_min[lane], alone.d_min[0])
+    assert batch.t_end[lane] == alone.t_end[0]
+    assert summaries[0].n == summaries[1].n == 5
+    # Different layouts on the same scenarios see different outcomes somewhere.
+    assert not np.array_equal(batch.d_min[:5], batch.d_min[5:])
+
+
+def test_bad_lane_inputs_are_rejected():
+    cfg = load_config(LAYOUTS / "set_c.yaml")
+    world = _ahead()
+    with pytest.raises(ValueError, match="noise key"):
+        run(world, cfg, [np.random.SeedSequence(1)])
+    with pytest.raises(ValueError, match="mount_yaw"):
+        run(world, cfg, np.random.SeedSequence(1).spawn(3), np.zeros((3, 1)))
