@@ -28,6 +28,7 @@ PROCESS_NOISE_MODELS: tuple[str, ...] = ("dwna", "cwna")
 AUTOPILOT_FLAVOURS: tuple[str, ...] = ("ardupilot", "px4")
 FUSION_MODES: tuple[str, ...] = ("weighted", "sequential")
 HEAD_ON_SIDES: tuple[str, ...] = ("right", "left")
+SWIRL_SIDES: tuple[str, ...] = ("cpa", "goal")  # docs/avoidance.md "Swirl side"
 
 
 class ConfigError(ValueError):
@@ -141,6 +142,7 @@ class AvoidanceConfig:
     cutoff_rad: float = math.radians(90.0)
     look_ahead_s: float = 10.0
     head_on_side: str = "right"
+    swirl_side: str = "goal"  # the paper's geometric rule; "cpa" [PROP], see docs/avoidance.md
     waypoint_radius_m: float | None = None  # None: max(R_s, V/ω_max)
 
 
@@ -354,6 +356,7 @@ def parse_config(doc: object) -> Config:
                           f"at most fusion.confirm_n = {fusion.confirm_n}")
     avoidance = _section("avoidance", top.get("avoidance"), _AVOID, {
         "head_on_side": _choice_parser(HEAD_ON_SIDES),
+        "swirl_side": _choice_parser(SWIRL_SIDES),
     }, AvoidanceConfig)
     if not avoidance.r_c_m < avoidance.r_s_m < avoidance.r_a_m:
         raise ConfigError("avoidance.r_s_m", avoidance.r_s_m,
@@ -397,7 +400,8 @@ def dump_config(cfg: Config) -> dict[str, Any]:
         "fusion": {**section(cfg.fusion, _FUSION), "process_noise": cfg.fusion.process_noise,
                    "radar_conversion": cfg.fusion.radar_conversion,
                    "fusion_mode": cfg.fusion.fusion_mode},
-        "avoidance": {**section(cfg.avoidance, _AVOID), "head_on_side": cfg.avoidance.head_on_side},
+        "avoidance": {**section(cfg.avoidance, _AVOID), "head_on_side": cfg.avoidance.head_on_side,
+                      "swirl_side": cfg.avoidance.swirl_side},
         "mavlink": {**section(cfg.mavlink, _MAVLINK), "endpoint": cfg.mavlink.endpoint,
                     "flavour": cfg.mavlink.flavour},
     }

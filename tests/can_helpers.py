@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import asyncio
+import contextlib
 import subprocess
 import sys
 import time
 import uuid
 from collections import deque
-from collections.abc import Iterator
+from collections.abc import AsyncIterator, Iterator
 from contextlib import contextmanager
 
 import can
@@ -98,3 +100,17 @@ def wait_for(condition, timeout_s: float = 2.0) -> bool:
             return False
         time.sleep(0.005)
     return True
+
+
+def take(measurements: AsyncIterator, n: int) -> list:
+    """The first ``n`` items of a driver's async ``measurements()``, then close it."""
+    async def first() -> list:
+        out: list = []
+        async with contextlib.aclosing(measurements) as items:
+            async for item in items:
+                out.append(item)
+                if len(out) == n:
+                    break
+        return out
+
+    return asyncio.run(first())

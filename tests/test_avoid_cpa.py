@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from companion.avoid.cpa import cpa, threats
+from companion.avoid.cpa import REL_SPEED2_EPS, cpa, threats
 from companion.config import AvoidanceConfig, Config
 from tests.avoid_helpers import ego, truth_tracks
 
@@ -43,8 +43,10 @@ def test_d_cpa_is_the_minimum_distance_of_the_straight_line_motion(dp, dv):
     dp, dv = np.array(dp), np.array(dv)
     t, d = cpa(dp, dv)
     assert np.linalg.norm(dp + dv * t) == pytest.approx(d, abs=1e-6)
+    # below REL_SPEED2_EPS the motion counts as none (t = 0), else d is the true minimum
+    slack = 1e-6 + (60.0 * np.linalg.norm(dv) if dv @ dv < REL_SPEED2_EPS else 0.0)
     s = np.linspace(-60.0, 60.0, 241)
-    assert np.min(np.linalg.norm(dp + np.outer(s, dv), axis=1)) >= d - 1e-6
+    assert np.min(np.linalg.norm(dp + np.outer(s, dv), axis=1)) >= d - slack
 
 
 @given(vec, vvec)
@@ -73,7 +75,8 @@ def test_zero_relative_velocity_is_now(dp):
 
 
 def test_batched_shapes_and_bad_shapes():
-    t, d = cpa(np.zeros((3, 5, 2)) + [10.0, 0.0], np.zeros((3, 5, 2)) + [-1.0, 0.0])
+    dp = np.broadcast_to(np.array([10.0, 0.0]), (3, 5, 2))
+    t, d = cpa(dp, np.array([-1.0, 0.0]))  # broadcasting of dv
     assert t.shape == d.shape == (3, 5)
     assert np.allclose(t, 10.0) and np.allclose(d, 0.0)
     with pytest.raises(ValueError, match=r"\(\.\.\., 2\)"):
@@ -149,3 +152,9 @@ def test_first_agrees_with_the_order(obstacles, mask, heading):
     assert found[0] == bool(in_order)
     if in_order:
         assert slot[0] == in_order[0]
+
+
+def test_sensor_range_per_lane():
+    tracks = truth_tracks([[(60.0, 0.0, 0.0, 0.0, 1.0)]] * 2)
+    th = threats(ego([[0.0, 0.0], [0.0, 0.0]], [0.0, 0.0]), tracks, CFG, np.array([50.0, 100.0]))
+    assert th.conflict[:, 0].tolist() == [False, True]

@@ -39,6 +39,7 @@ def test_no_threat_follows_the_path_and_reports_nothing():
 def test_conflict_outside_r_a_does_not_repel_yet():
     g, s = step(truth_tracks([[(30.0, 0.0, 0.0, 0.0, 1.0)]]))
     assert not g.engaged[0] and g.turn_rate[0] == 0.0
+    assert s.swirl_track[0, 0] == -1  # not latched either
 
 
 def test_head_on_static_turns_right_and_reports_the_track():
@@ -78,7 +79,7 @@ def test_swirl_side_frozen_inside_r_a_and_released_after():
 def test_a_new_track_in_a_reused_slot_does_not_inherit_the_side():
     _, s = step(truth_tracks([[(5.0, 0.4, 0.0, 0.0, 1.0)]], ids=[[4]]))
     g, s = step(truth_tracks([[(5.0, -0.4, 0.0, 0.0, 1.0)]], ids=[[5]]), s)
-    assert s.swirl_side[0, 0] == -1.0 and s.swirl_track[0, 0] == 5
+    assert s.swirl_side[0, 0] == -1.0 and s.swirl_track[0, 0] == 5 and g.turn_rate[0] > 0
 
 
 def test_latched_track_keeps_repelling_after_the_conflict_clears():
@@ -105,13 +106,16 @@ def test_turn_rate_is_limited_and_roll_is_coordinated():
     assert math.tan(g.roll[0]) == pytest.approx(g.turn_rate[0] * 12.0 / 9.81)
 
 
-def test_no_nan_in_degenerate_geometry():
+@pytest.mark.parametrize("swirl", ["cpa", "goal"])
+def test_no_nan_in_degenerate_geometry(swirl):
+    cfg = replace(CFG, avoidance=replace(CFG.avoidance, swirl_side=swirl))
     p = path([[0, 0], [0, 0], [0, 0]])  # zero-length legs, UAV on every waypoint
-    tracks = truth_tracks([[(0.0, 0.0, 0.0, 0.0, 2.0), (0.0, 0.0, 0.0, 0.0, float("nan"))]])
-    g, s = step(tracks, p=p, speed=0.0)
+    tracks = truth_tracks([[(0.0, 0.0, 0.0, 0.0, 2.0), (0.0, 0.0, 0.0, 0.0, float("nan")),
+                            (0.0, 0.0, 1e-300, -1e-300, 1.0)]])
+    g, s = step(tracks, p=p, speed=0.0, cfg=cfg)
     for f in fields(g):
         assert np.all(np.isfinite(getattr(g, f.name))), f.name
-    assert np.all(np.isfinite(s.swirl_side))
+    assert np.all(np.isfinite(s.swirl_side)) and set(s.swirl_side[0, :3]) <= {-1.0, 1.0}
 
 
 def _random_batch(seed: int, b: int, near: float):
@@ -124,7 +128,9 @@ def _random_batch(seed: int, b: int, near: float):
     x[..., 0], x[..., 2] = r * np.cos(a), r * np.sin(a)
     x[..., 1], x[..., 3] = rng.normal(0, 5, (b, k)), rng.normal(0, 5, (b, k))
     act = rng.random((b, k)) < 0.8
-    tracks = TrackBatch(x=x, P=np.zeros((b, k, 4, 4)), active=act,
+    # velocity variances 0.01-25 (m/s)²: some tracks' velocities are significant, some not
+    P = np.eye(4) * rng.uniform(0.01, 25.0, (b, k))[..., None, None]
+    tracks = TrackBatch(x=x, P=P, active=act,
                         confirmed=act & (rng.random((b, k)) < 0.9),
                         diameter=np.where(rng.random((b, k)) < 0.2, np.nan,
                                           rng.uniform(0.2, 4, (b, k))),
@@ -141,19 +147,21 @@ def _lane(obj, i):
     return type(obj)(**{f.name: getattr(obj, f.name)[i:i + 1] for f in fields(obj)})
 
 
+@pytest.mark.parametrize("swirl", ["cpa", "goal"])
 @pytest.mark.parametrize(("seed", "near"), [(1, 0.05), (2, 0.5), (3, 0.95)])
-def test_lane_k_of_a_batch_equals_lane_k_alone(seed, near):
+def test_lane_k_of_a_batch_equals_lane_k_alone(seed, near, swirl):
     b = 64
+    cfg = replace(CFG, avoidance=replace(CFG.avoidance, swirl_side=swirl))
     tracks, paths, e = _random_batch(seed, b, near)
-    state = init_avoid_state(paths, CFG)
-    g1, s1 = guidance_step(state, e, tracks, paths, DT, CFG, 120.0)
-    g2, s2 = guidance_step(s1, e, tracks, paths, DT, CFG, 120.0)  # with frozen sides
+    state = init_avoid_state(paths, cfg)
+    g1, s1 = guidance_step(state, e, tracks, paths, DT, cfg, 120.0)
+    g2, s2 = guidance_step(s1, e, tracks, paths, DT, cfg, 120.0)  # with frozen sides
     assert g2.engaged.any() and not g2.engaged.all()
     for i in range(b):
         p_i = PathBatch(paths.waypoints[i:i + 1], paths.n_waypoints[i:i + 1])
-        h1, r1 = guidance_step(_lane(state, i), _lane(e, i), _lane(tracks, i), p_i, DT, CFG,
+        h1, r1 = guidance_step(_lane(state, i), _lane(e, i), _lane(tracks, i), p_i, DT, cfg,
                                120.0)
-        h2, r2 = guidance_step(r1, _lane(e, i), _lane(tracks, i), p_i, DT, CFG, 120.0)
+        h2, r2 = guidance_step(r1, _lane(e, i), _lane(tracks, i), p_i, DT, cfg, 120.0)
         for whole, alone in [(g1, h1), (s1, r1), (g2, h2), (s2, r2)]:
             for f in fields(whole):
                 np.testing.assert_allclose(getattr(alone, f.name)[0], getattr(whole, f.name)[i],
@@ -161,10 +169,11 @@ def test_lane_k_of_a_batch_equals_lane_k_alone(seed, near):
 
 
 @settings(max_examples=40, deadline=None)
-@given(st.integers(0, 10_000), st.floats(1e-3, 0.5))
-def test_guidance_turn_rate_never_above_omega_max(seed, dt):
+@given(st.integers(0, 10_000), st.floats(1e-3, 0.5), st.sampled_from(["cpa", "goal"]))
+def test_guidance_turn_rate_never_above_omega_max(seed, dt, swirl):
+    cfg = replace(CFG, avoidance=replace(CFG.avoidance, swirl_side=swirl))
     tracks, paths, e = _random_batch(seed, 16, 0.5)
-    g, s = guidance_step(init_avoid_state(paths, CFG), e, tracks, paths, dt, CFG, 120.0)
+    g, s = guidance_step(init_avoid_state(paths, cfg), e, tracks, paths, dt, cfg, 120.0)
     assert np.all(np.abs(g.turn_rate) <= CFG.airframe.max_yaw_rate_rad_s)
     assert np.all(np.isfinite(g.course)) and np.all(np.isfinite(g.roll))
     assert isinstance(s, AvoidState)
@@ -226,3 +235,54 @@ def test_closed_loop_head_on_mover_passes_on_the_configured_side():
         assert d_min > c.avoidance.r_c_m
         y_at_pass = traj[np.argmax(np.abs(traj[:, 1])), 1]
         assert np.sign(y_at_pass) == sign
+
+
+def _crossing_pass(cfg: Config, from_right: bool):
+    """Fly past an obstacle crossing at 10 m/s on an exact collision course (it reaches the
+    path point x = 120 m when the UAV does). Returns (d_min, behind?): behind = when the
+    UAV crosses the obstacle's track it is on the part the obstacle has already left."""
+    v = cfg.airframe.speed_mps
+    t_c = 120.0 / v
+    sign = -1.0 if from_right else 1.0  # from the right = from the south, flying north
+    obstacle = (120.0, sign * 10.0 * t_c, 0.0, -sign * 10.0)
+    d_min, traj, engaged, _ = fly(cfg, obstacle, 2.0, t_max=30.0, x_end=170.0)
+    assert engaged
+    i = int(np.argmax(traj[:, 0] >= 120.0))  # first sample across the obstacle's track
+    t = (i + 1) * DT
+    obs_y = obstacle[1] + obstacle[3] * t
+    behind = (traj[i, 1] < obs_y) if from_right else (traj[i, 1] > obs_y)
+    return d_min, behind
+
+
+@pytest.mark.parametrize("from_right", [True, False])
+def test_closed_loop_crossing_obstacle_is_passed_behind(from_right):
+    base = scaled(8.0, 168.0)
+    cfg = replace(base, avoidance=replace(base.avoidance, swirl_side="cpa"))
+    d_min, behind = _crossing_pass(cfg, from_right)
+    assert behind
+    assert d_min >= cfg.avoidance.r_s_m
+    for head_on in ("right", "left"):  # the head-on default does not decide it
+        c = replace(cfg, avoidance=replace(cfg.avoidance, head_on_side=head_on))
+        assert _crossing_pass(c, from_right)[1]
+
+
+@pytest.mark.parametrize("from_right", [True, False])
+def test_goal_mode_keeps_the_paper_rule_and_passes_in_front(from_right):
+    """``swirl_side: goal`` is the geometric rule: the obstacle starts off to one side of the
+    path, so the UAV turns away from that side, across the obstacle's path."""
+    goal = scaled(8.0, 168.0)
+    assert goal.avoidance.swirl_side == "goal"  # the default
+    cpa = replace(goal, avoidance=replace(goal.avoidance, swirl_side="cpa"))
+    d_goal, behind = _crossing_pass(goal, from_right)
+    assert not behind
+    assert d_goal < _crossing_pass(cpa, from_right)[0]
+
+
+def test_swirl_side_config_key_parses_round_trips_and_rejects_typos():
+    from companion.config import ConfigError, dump_config, parse_config
+    assert parse_config({}).avoidance.swirl_side == "goal"
+    cfg = parse_config({"avoidance": {"swirl_side": "cpa"}})
+    assert cfg.avoidance.swirl_side == "cpa"
+    assert parse_config(dump_config(cfg)).avoidance.swirl_side == "cpa"
+    with pytest.raises(ConfigError, match=r"avoidance\.swirl_side"):
+        parse_config({"avoidance": {"swirl_side": "behind"}})

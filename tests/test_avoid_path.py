@@ -52,11 +52,15 @@ def test_switch_when_the_waypoint_has_been_passed_wide():
 
 
 def test_legs_and_last_waypoint():
-    p = path([[0, 0], [100, 0], [100, 50]], [[5, 5]])
-    pcx, pcy, pnx, pny, nxt = legs(p, np.array([1, 0]))
-    assert (pcx.tolist(), pcy.tolist()) == ([100.0, 5.0], [0.0, 5.0])
-    assert (pnx.tolist(), pny.tolist()) == ([100.0, 5.0], [50.0, 5.0])
-    assert nxt.tolist() == [True, False]
+    p = path([[0, 0], [100, 0], [100, 50]], [[5, 5]], [[0, 0], [0, 0], [30, 40]])
+    pcx, pcy, lx, ly, nxt = legs(p, np.array([1, 0, 0]))
+    assert (pcx.tolist(), pcy.tolist()) == ([100.0, 5.0, 0.0], [0.0, 5.0, 0.0])
+    # unit leg to the next waypoint; 0 at the last one and on a zero-length leg
+    assert (lx.tolist(), ly.tolist()) == ([0.0, 0.0, 0.0], [1.0, 0.0, 0.0])
+    assert nxt.tolist() == [True, False, True]
+    _, _, lx, ly, nxt = legs(p, np.array([2, 0, 1]))
+    assert (lx.tolist(), ly.tolist(), nxt.tolist()) == ([0, 0, 0.6], [0, 0, 0.8],
+                                                        [False, False, True])
 
 
 def test_closest_point_on_polyline_with_padding_and_zero_length_legs():

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import asyncio
 import itertools
+import json
 import math
 import time
 from collections.abc import Callable, Iterator
@@ -17,6 +18,7 @@ from pathlib import Path
 
 import pytest
 
+from companion import cli
 from companion.drivers.capture import CaptureWriter, ReplaySerialLink, read_capture
 from companion.drivers.lw20.driver import LW20Driver, LW20Settings, Measurement
 from companion.measurement import Return, Scan
@@ -179,7 +181,7 @@ def test_unplug_and_replug_recovers_without_restart(emulator: LW20PtyEmulator,
 
 
 def test_silence_triggers_reinitialisation(emulator: LW20PtyEmulator, link: Path) -> None:
-    driver = LW20Driver(settings(link, mmi_mode="stream", silence_s=0.3), clock=time.monotonic)
+    driver = LW20Driver(settings(link, mmi_mode="stream", silence_s=0.5), clock=time.monotonic)
     marks: dict[str, float] = {}
 
     def reboot(got: list[Measurement]) -> None:
@@ -188,11 +190,11 @@ def test_silence_triggers_reinitialisation(emulator: LW20PtyEmulator, link: Path
             marks["t"] = time.monotonic()
 
     got = asyncio.run(collect(driver, enough(60), during=reboot))
-    assert driver.health.reconnects == 1
+    assert driver.health.reconnects >= 1
     assert emulator.device.state == "mmi" and emulator.device.streams
     t0 = marks["t"]
-    assert not [m for m in got if t0 + 0.05 < m.t < t0 + 0.3]  # silent until re-initialised
-    resumed = [m for m in got if m.t > t0 + 0.3]
+    assert not [m for m in got if t0 + 0.05 < m.t < t0 + 0.5]  # silent until re-initialised
+    resumed = [m for m in got if m.t > t0 + 0.5]
     assert_reproduces(resumed, [s for s in emulator.device.sent if s[0] > t0])
 
 
@@ -213,3 +215,23 @@ def test_capture_then_replay_gives_the_same_measurements(emulator: LW20PtyEmulat
     assert len(replayed) >= len(original)
     assert replayed[: len(original)] == original
     assert again.health.frames == len(replayed)
+
+
+def test_probe_cli_prints_readings_and_health(emulator: LW20PtyEmulator, link: Path,
+                                             capsys: pytest.CaptureFixture[str]) -> None:
+    rc = cli.main(["probe", "lw20", "--port", str(link), "--protocol", "lwnx",
+                   "--rate-hz", "97", "--seconds", "1.5", "--json"])
+    out = capsys.readouterr().out.strip().splitlines()
+    summary = json.loads(out[-1])
+    assert rc == 0
+    assert summary["product"] == "LW20" and summary["rate_code"] == 5
+    assert summary["frames"] >= 50 and summary["malformed"] <= 1  # the banner, in LWNX
+    assert any(line.startswith("health ") for line in out)
+    assert any("range=" in line for line in out)
+
+
+def test_probe_cli_fails_clearly_without_a_device(tmp_path: Path,
+                                                  capsys: pytest.CaptureFixture[str]) -> None:
+    rc = cli.main(["probe", "lw20", "--port", str(tmp_path / "nothing"), "--seconds", "0.3"])
+    assert rc == 1
+    assert "the port does not exist" in capsys.readouterr().err

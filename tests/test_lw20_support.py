@@ -222,5 +222,5 @@ def test_emulator_survives_any_input_and_keeps_answering(chunks: list[bytes]) ->
     dev = LW20Device(lambda _t, _a: 5.0, banner=b"")
     for i, chunk in enumerate(chunks):
         assert isinstance(dev.receive(chunk, i * 0.01) + dev.tick(i * 0.01), bytes)
-    if dev.state == "mmi":
-        assert b"p:LW20,1.6.4,12\r\n" in dev.receive(b"\r\n?P\r\n", 1.0)
+    if dev.state == "mmi":  # zeros complete (and fail) any pending false packet start
+        assert b"p:LW20,1.6.4,12\r\n" in dev.receive(bytes(1100) + b"\r\n?P\r\n", 1.0)

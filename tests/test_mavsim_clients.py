@@ -34,9 +34,9 @@ def _free_udp_port() -> int:
 def autopilot(gcs_port: int, companion_port: int, tmp_path: Path,
               *extra: str) -> Iterator[subprocess.Popen]:
     proc = subprocess.Popen(
-        [str(Path(sys.executable).with_name("sitl")), "autopilot", "--gcs", f"udp:127.0.0.1:{gcs_port}",
-         "--companion", f"udp:127.0.0.1:{companion_port}", "--truth-log",
-         str(tmp_path / "truth.jsonl"), *extra],
+        [str(Path(sys.executable).with_name("sitl")), "autopilot",
+         "--gcs", f"udp:127.0.0.1:{gcs_port}", "--companion", f"udp:127.0.0.1:{companion_port}",
+         "--truth-log", str(tmp_path / "truth.jsonl"), *extra],
         cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
         yield proc

@@ -11,6 +11,7 @@ import math
 from pymavlink.dialects.v20 import ardupilotmega as mav
 from pymavlink.quaternion import Quaternion
 
+from sitl.mavsim.harness import SitlConfig
 from sitl.mavsim.missions import MissionItem, deg_e7, home_item
 from sitl.mavsim.plane import AUTO, GUIDED, LOITER
 from tests.mavsim_helpers import (
@@ -24,7 +25,6 @@ from tests.mavsim_helpers import (
     make,
     set_mode,
 )
-from sitl.mavsim.harness import SitlConfig
 
 HEADING = mav.MAV_CMD_GUIDED_CHANGE_HEADING
 REPOSITION = mav.MAV_CMD_DO_REPOSITION
@@ -135,7 +135,7 @@ def test_reposition_switches_to_guided_flies_there_and_loiters():
     for _ in range(60):
         sitl.advance(0.5)
         radii.append(distance_to(sitl, lat, lon))
-    assert 35.0 < min(radii) and max(radii) < 70.0  # circling the point at param3 = 50 m
+    assert min(radii) > 35.0 and max(radii) < 70.0  # circling the point at param3 = 50 m
     assert abs(sitl.state.alt_m - (home.alt_amsl_m + 120.0)) < 8.0
 
 

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import asyncio
-import contextlib
 import math
 
 import can
@@ -18,7 +16,14 @@ from companion.drivers.capture import CaptureWriter, read_capture
 from companion.drivers.t79 import codec
 from companion.drivers.t79.driver import T79Driver
 from sitl.devices.t79_emulator import T79Emulator, TrueTarget
-from tests.can_helpers import LoopbackBus, radar_sensor, unique_channel, virtual_bus, wait_for
+from tests.can_helpers import (
+    LoopbackBus,
+    radar_sensor,
+    take,
+    unique_channel,
+    virtual_bus,
+    wait_for,
+)
 
 true_targets = st.lists(st.builds(
     TrueTarget, st.floats(0.5, 80.0), st.floats(-math.radians(60), math.radians(60)),
@@ -206,19 +211,10 @@ def test_capture_replays_through_the_same_driver(tmp_path) -> None:
 def test_async_measurements_for_the_asyncio_shell() -> None:
     ch = unique_channel()
 
-    async def first_three(driver: T79Driver) -> list:
-        async with contextlib.aclosing(driver.measurements()) as scans:
-            out = []
-            async for s in scans:
-                out.append(s)
-                if len(out) == 3:
-                    break
-        return out
-
     with virtual_bus(ch) as bus:
         emu = T79Emulator(bus, lambda t: [TrueTarget(8.0, 0.0, 0.0)]).start()
         try:
-            scans = asyncio.run(first_three(T79Driver(_sensors(0, channel=ch))))
+            scans = take(T79Driver(_sensors(0, channel=ch)).measurements(), 3)
             stopped = wait_for(lambda: emu.mask is None)
         finally:
             emu.stop()

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import asyncio
-import contextlib
 import math
 
 import can
@@ -18,7 +16,7 @@ from companion.drivers.capture import CaptureWriter, read_capture
 from companion.drivers.usharp import codec
 from companion.drivers.usharp.driver import UsharpDriver, UsharpTiming, snr_byte_to_db
 from sitl.devices.usharp_emulator import UsharpHubEmulator
-from tests.can_helpers import LoopbackBus, radar_sensor, unique_channel, virtual_bus
+from tests.can_helpers import LoopbackBus, radar_sensor, take, unique_channel, virtual_bus
 
 FAST = UsharpTiming(init_wait_s=0.0, led_wait_s=0.0)
 
@@ -55,7 +53,7 @@ def test_virtual_bus_end_to_end_with_handshake() -> None:
     truth = {0: [12.345, 3.21], 6: [7.5]}
     with virtual_bus(ch) as hub_bus:
         hub = UsharpHubEmulator(hub_bus, lambda t: truth, present=[0, 6]).start()
-        driver = UsharpDriver(radar_sensor(channel=ch), timing=FAST, sectors=(0, 6))
+        driver = UsharpDriver(radar_sensor(channel=ch, rate_hz=10.0), timing=FAST, sectors=(0, 6))
         try:
             driver.open()
             assert driver.initialise()
@@ -79,14 +77,14 @@ def test_virtual_bus_end_to_end_with_handshake() -> None:
 def test_led_wait_is_honoured_and_configurable() -> None:
     ch = unique_channel()
     with virtual_bus(ch) as hub_bus:
-        hub = UsharpHubEmulator(hub_bus, lambda t: {}, present=[0], mute_after_led_s=0.3).start()
+        hub = UsharpHubEmulator(hub_bus, lambda t: {}, present=[0], mute_after_led_s=0.2).start()
         try:
-            impatient = UsharpDriver(radar_sensor(channel=ch), timing=FAST)
+            impatient = UsharpDriver(radar_sensor(channel=ch, rate_hz=10.0), timing=FAST)
             impatient.open()
             assert not impatient.initialise()  # REQ_STATE lands while the hub blinks
             impatient.close()
-            patient = UsharpDriver(radar_sensor(channel=ch),
-                                   timing=UsharpTiming(led_wait_s=0.4, state_timeout_s=0.2))
+            patient = UsharpDriver(radar_sensor(channel=ch, rate_hz=10.0),
+                                   timing=UsharpTiming(led_wait_s=0.5, state_timeout_s=0.2))
             patient.open()
             assert patient.initialise()
             patient.close()
@@ -98,7 +96,7 @@ def test_garbage_frames_are_counted_and_skipped() -> None:
     ch = unique_channel()
     with virtual_bus(ch) as hub_bus, virtual_bus(ch) as noise:
         hub = UsharpHubEmulator(hub_bus, lambda t: {0: [10.0]}, present=[0]).start()
-        driver = UsharpDriver(radar_sensor(channel=ch), timing=FAST)
+        driver = UsharpDriver(radar_sensor(channel=ch, rate_hz=10.0), timing=FAST)
         driver.open()
         try:
             for frame in (CanFrame(0x155AA500, b"\x01\x02", True),  # short data frame
@@ -192,20 +190,11 @@ def test_run_loop_survives_a_failing_transport() -> None:
 def test_async_measurements_for_the_asyncio_shell() -> None:
     ch = unique_channel()
 
-    async def first_three(driver: UsharpDriver) -> list:
-        async with contextlib.aclosing(driver.measurements()) as cycles:
-            out = []
-            async for c in cycles:
-                out.append(c)
-                if len(out) == 3:
-                    break
-        return out
-
     with virtual_bus(ch) as hub_bus:
         hub = UsharpHubEmulator(hub_bus, lambda t: {0: [4.2]}, present=[0]).start()
         try:
-            driver = UsharpDriver(radar_sensor(channel=ch), timing=FAST)
-            cycles = asyncio.run(first_three(driver))
+            driver = UsharpDriver(radar_sensor(channel=ch, rate_hz=10.0), timing=FAST)
+            cycles = take(driver.measurements(), 3)
         finally:
             hub.stop()
     assert [[r.range_m for r in c.returns] for c in cycles] == [[4.2]] * 3

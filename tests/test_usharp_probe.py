@@ -19,7 +19,7 @@ def test_probe_usharp_prints_ranges_and_health(capsys, tmp_path) -> None:
         try:
             rc = main(["probe", "radar", "--kind", "usharp", "--can", f"virtual:{ch}",
                        "--radar-id", "0", "--radar-id", "2", "--seconds", "0.4",
-                       "--led-wait", "0", "--capture", str(cap), "--json"])
+                       "--led-wait", "0", "--rate-hz", "10", "--capture", str(cap), "--json"])
         finally:
             hub.stop()
     out = capsys.readouterr().out.splitlines()

@@ -7,9 +7,8 @@ what a negative value means. Swapping the two bodies flips both Δp and Δv, so 
 d_cpa are unchanged, as they are under any rotation or translation of the frame.
 
 Everything is vectorised over the leading (lane, track-slot) axes; the tracker's K slots
-are one array, never a loop. d_cpa is computed as √(‖Δp‖² + t_cpa (Δp·Δv)), the same
-quantity as ‖Δp + Δv t_cpa‖ (expand the square) for fewer operations, and it can never
-exceed ‖Δp‖ in floating point because the added term is ≤ 0.
+are one array, never a loop. d_cpa is evaluated as ‖Δp + Δv t_cpa‖ (the expanded
+√(‖Δp‖² − (Δp·Δv)²/‖Δv‖²) is cheaper but loses ~1e-8 of the range to cancellation).
 """
 
 from __future__ import annotations
@@ -55,7 +54,8 @@ class ThreatBatch:
 
 def most_urgent(mask: np.ndarray, conflict: np.ndarray, t_cpa: np.ndarray,
                 d_cpa: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(slot (B,), found (B,)): among ``mask``, the first slot in ``ThreatBatch.order``.
+    """(slot (B,), found (B,)): among ``mask`` (confirmed tracks only), the first slot in
+    ``ThreatBatch.order``.
 
     Same result as scanning the lexsort but without a sort (the guidance hot path);
     ``found`` is False (slot 0) where the mask is empty.
@@ -70,19 +70,27 @@ def most_urgent(mask: np.ndarray, conflict: np.ndarray, t_cpa: np.ndarray,
 
 def _cpa_xy(dpx: np.ndarray, dpy: np.ndarray, dvx: np.ndarray, dvy: np.ndarray
             ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """(t_cpa, d_cpa, ‖Δp‖², ‖Δv‖²) from components; the one implementation of the CPA."""
+    """(t_cpa, d_cpa, ‖Δp‖, ‖Δv‖²) from components; the one implementation of the CPA."""
     dv2 = dvx * dvx
     dv2 += dvy * dvy
-    dist2 = dpx * dpx
-    dist2 += dpy * dpy
+    dist = dpx * dpx
+    dist += dpy * dpy
+    np.sqrt(dist, out=dist)
     dot = dpx * dvx
     dot += dpy * dvy
     den = np.maximum(dv2, REL_SPEED2_EPS)
     np.negative(den, out=den)
     t = np.where(dv2 >= REL_SPEED2_EPS, dot / den, 0.0)  # no relative motion: t_cpa = 0
-    d2 = t * dot
-    d2 += dist2
-    return t, np.sqrt(np.maximum(d2, 0.0, out=d2), out=d2), dist2, dv2
+    ex = dvx * t
+    ex += dpx
+    ey = dvy * t
+    ey += dpy
+    ex *= ex
+    ey *= ey
+    ex += ey
+    # The closest distance over all times can never exceed today's: the min only removes
+    # rounding, so d_cpa ≤ ‖Δp‖ holds exactly in floating point too.
+    return t, np.minimum(np.sqrt(ex, out=ex), dist, out=ex), dist, dv2
 
 
 def cpa(dp: np.ndarray, dv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -121,13 +129,12 @@ def assess(dpx: np.ndarray, dpy: np.ndarray, dvx: np.ndarray, dvy: np.ndarray,
     R_conf = R_s + D/2 and T_look = min(R_sensor/‖Δv‖, look_ahead_s). The sensor-range
     bound is tested as t²‖Δv‖² ≤ R_sensor² (no division, no square root).
     """
-    t, d, dist2, dv2 = _cpa_xy(dpx, dpy, dvx, dvy)
+    t, d, dist, dv2 = _cpa_xy(dpx, dpy, dvx, dvy)
     r_conf = av.r_s_m + radius
     rng = np.asarray(sensor_range_m, dtype=float).reshape(-1, 1)
     reach = t * t
     reach *= dv2
     ahead = (t >= 0.0) & (t <= av.look_ahead_s) & (reach <= rng * rng) & (d < r_conf)
-    dist = np.sqrt(dist2, out=dist2)
     conflict = eligible & (ahead | (dist < r_conf))
     return ThreatBatch(conflict=conflict, t_cpa=t, d_cpa=d, distance=dist, eligible=eligible)
 

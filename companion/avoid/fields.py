@@ -12,8 +12,11 @@ coincident points, zero-length legs and a zero field give finite results, never 
 Conventions (docs/avoidance.md):
 - d0 points from the obstacle to the UAV; the zones are on the distance to the obstacle
   *surface*, d = ‖d0‖ − D/2, so R_c, R_s, R_a are margins and scale with nothing else.
-- The swirl goes round the obstacle on the side of the desired direction ĝ (the shorter
-  way). Within ``HEAD_ON_BAND_RAD`` of dead ahead it takes ``head_on_side`` ("right":
+- The swirl goes round the obstacle the shorter way relative to a direction â: the
+  desired direction ĝ (``swirl_side: goal``, the paper) or, by default (``cpa``
+  [PROP]), the UAV's desired velocity relative to the obstacle, which keeps the UAV
+  away from where a moving obstacle will be at the CPA (behind it, not across its
+  path). Within ``HEAD_ON_BAND_RAD`` of dead ahead it takes ``head_on_side`` ("right":
   the UAV turns clockwise and leaves the obstacle on its left, rules-of-the-air style).
 """
 
@@ -30,6 +33,9 @@ _TINY = 1e-9
 # taken from the config, not from the sign of a cross product dominated by track noise.
 HEAD_ON_BAND_RAD = math.radians(2.0)
 _HEAD_ON_C = math.sin(HEAD_ON_BAND_RAD)
+# χ² (2 dof, 99 %): a track's velocity must differ from zero at this level before the
+# ``swirl_side: cpa`` rule uses it [PROP] (significant_velocity).
+MOVING_CHI2 = 9.21
 
 
 def unit_xy(x: np.ndarray, y: np.ndarray, fallback_x: np.ndarray | float,
@@ -42,15 +48,15 @@ def unit_xy(x: np.ndarray, y: np.ndarray, fallback_x: np.ndarray | float,
 
 
 def attractive(px: np.ndarray, py: np.ndarray, pcx: np.ndarray, pcy: np.ndarray,
-               pnx: np.ndarray, pny: np.ndarray, has_next: np.ndarray,
+               lx: np.ndarray, ly: np.ndarray, has_next: np.ndarray,
                alpha: float) -> tuple[np.ndarray, np.ndarray]:
     """Eq. 7: f_at = α (P_c − P)/‖·‖ + (1 − α)(P_n − P_c)/‖·‖, α = 1 at the last waypoint.
 
-    All inputs (B,) components (P the UAV); returns (fx, fy). A zero-length vector (UAV on
-    the waypoint, zero-length leg) contributes 0 instead of NaN.
+    (B,) components: P the UAV, P_c the current waypoint, (lx, ly) the unit leg P_c → P_n
+    (path.legs, precomputed per path). A zero-length vector (UAV on the waypoint,
+    zero-length leg) contributes 0 instead of NaN.
     """
     ax, ay, _ = unit_xy(pcx - px, pcy - py, 0.0, 0.0)
-    lx, ly, _ = unit_xy(pnx - pcx, pny - pcy, 0.0, 0.0)
     a = np.where(has_next, alpha, 1.0)
     b = 1.0 - a
     return a * ax + b * lx, a * ay + b * ly
@@ -69,17 +75,64 @@ def obstacle_geometry(dpx: np.ndarray, dpy: np.ndarray, dist: np.ndarray, radius
     return np.where(ok, dpx * inv, -gx), np.where(ok, dpy * inv, -gy), dist - radius
 
 
-def swirl_side(gx: np.ndarray, gy: np.ndarray, dx: np.ndarray, dy: np.ndarray,
+def swirl_side(ax: np.ndarray, ay: np.ndarray, dx: np.ndarray, dy: np.ndarray,
                head_on_side: str) -> np.ndarray:
     """Instantaneous swirl side σ ∈ {−1, +1}: +1 passes to the right (clockwise).
 
-    c = ĝ × d̂ (z component); σ = −sign(c), which is the perpendicular to d0 with positive
-    projection on ĝ (the shorter way round); |c| ≤ sin(HEAD_ON_BAND_RAD) is head-on.
+    â is the unit direction the side is taken against: ĝ (``swirl_side: goal``, the
+    paper's rule) or the relative approach û (``cpa``, ``approach_direction``).
+    c = â × d̂ (z component); σ = −sign(c), the perpendicular to d0 with positive
+    projection on â (the shorter way round); |c| ≤ sin(HEAD_ON_BAND_RAD) is head-on
+    (with â = û: d_cpa ≤ ‖Δp‖ sin 2°, a dead-centre approach).
     """
-    c = gx * dy - gy * dx
+    c = ax * dy - ay * dx
     if head_on_side == "right":  # +1 unless clearly c > 0
         return 1.0 - 2.0 * (c > _HEAD_ON_C)
     return 2.0 * (c < -_HEAD_ON_C) - 1.0
+
+
+def significant_velocity(vx: np.ndarray, vy: np.ndarray, pxx: np.ndarray, pxy: np.ndarray,
+                         pyy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(vx, vy) where the track's velocity differs from zero at 99 % (v'P_v⁻¹v > χ²₂), else 0.
+
+    A new track starts with a velocity variance of max_obstacle_speed², and one fixed
+    laser beam hardly observes cross-range motion, so an unconfirmed-looking velocity
+    would pick the side at random; a static obstacle's track keeps the goal rule until
+    its motion is established. P_v = [[pxx, pxy], [pxy, pyy]]; tested without a division
+    as v'adj(P_v)v > χ² det P_v (a singular P_v counts as not significant).
+    """
+    q = vx * vx * pyy - 2.0 * vx * vy * pxy + vy * vy * pxx
+    moving = q > MOVING_CHI2 * (pxx * pyy - pxy * pxy)
+    return np.where(moving, vx, 0.0), np.where(moving, vy, 0.0)
+
+
+def cpa_swirl_side(gx: np.ndarray, gy: np.ndarray, speed: np.ndarray, vox: np.ndarray,
+                   voy: np.ndarray, dx: np.ndarray, dy: np.ndarray, dist: np.ndarray,
+                   r_conf: np.ndarray, head_on_side: str) -> np.ndarray:
+    """The ``swirl_side: cpa`` side [PROP]: away from where the obstacle will be at the CPA,
+    and behind a crossing obstacle when the CPA offset is too small to keep.
+
+    û = (V ĝ − v_o)/‖·‖ is the UAV's desired velocity relative to the obstacle. With
+    m = Δp + Δv t_cpa (the obstacle relative to the UAV at the CPA, Δv = −‖·‖ û) and
+    s ⊥ d0, s·(−m) = t_cpa ‖V ĝ − v_o‖ (s·û), so ``swirl_side(û, …)`` is the side with
+    s·(−m̂) > 0: the shorter way round in the obstacle's frame, ‖m‖ = ‖Δp‖ |û × d̂|.
+    For a static obstacle û = ĝ: the goal rule exactly. Where V ĝ = v_o, û = ĝ.
+
+    Passing behind. On a collision course m ≈ 0 and its side is track noise. At full
+    swirl the UAV flies ⊥ d0, so its lateral speed relative to the obstacle is V − b on
+    the side the obstacle moves towards (b = its speed along s) and V + b on the other;
+    clearing R_conf the m side takes (R_conf − ‖m‖)/(V − b), the far side
+    (R_conf + ‖m‖)/(V + b). The far side (behind the obstacle) is sooner when
+    ‖m‖ V < R_conf b. b must exceed ‖V ĝ − v_o‖ sin(HEAD_ON_BAND_RAD), the band inside
+    which a head-on approach counts as dead-centre, so a static or head-on obstacle's
+    velocity noise does not override ``head_on_side``.
+    """
+    ux, uy, un = unit_xy(speed * gx - vox, speed * gy - voy, gx, gy)
+    side = swirl_side(ux, uy, dx, dy, head_on_side)
+    b = side * (dx * voy - dy * vox)  # v_o·s on that side
+    miss = np.abs(ux * dy - uy * dx) * dist
+    behind = (b > un * _HEAD_ON_C) & (miss * speed < r_conf * b)
+    return np.where(behind, -side, side)
 
 
 def repulsive(dx: np.ndarray, dy: np.ndarray, d: np.ndarray, side: np.ndarray,

@@ -19,8 +19,9 @@ order (t_cpa, then d_cpa). The turn towards the course is limited to ω_max and
 for more than the airframe can turn.
 
 Performance: ~400 calls per optimiser generation at B = 1500, so the body works on
-(B,) and (B, K) component arrays, reduces over K with column loops (rowwise.py) and
-gathers with flat ``take``; there is no loop over lanes.
+(B,) and (B, K) component arrays, reduces over K with column loops (rowwise.py),
+gathers with flat ``take``, and evaluates Eq. 8 only for the latched tracks (compacted
+to 1-D; most lanes have none at any step). There is no loop over lanes or tracks.
 """
 
 from __future__ import annotations
@@ -30,10 +31,18 @@ from dataclasses import dataclass
 import numpy as np
 
 from companion.avoid.cpa import ThreatBatch, assess, most_urgent, track_radius
-from companion.avoid.fields import attractive, obstacle_geometry, repulsive, swirl_side, unit_xy
+from companion.avoid.fields import (
+    attractive,
+    cpa_swirl_side,
+    obstacle_geometry,
+    repulsive,
+    significant_velocity,
+    swirl_side,
+    unit_xy,
+)
 from companion.avoid.limits import coordinated_roll, limit_turn
 from companion.avoid.path import PathBatch, advance, legs, waypoint_radius
-from companion.avoid.rowwise import any_k, first_k, min_k, pick, sum_k
+from companion.avoid.rowwise import any_k, first_k, min_k, pick
 from companion.batch import EgoBatch, Guidance, TrackBatch
 from companion.config import AvoidanceConfig, Config
 
@@ -75,27 +84,76 @@ def _frozen_side(state: AvoidState, ids: np.ndarray) -> np.ndarray:
     return out
 
 
-def _repel(sel: slice | np.ndarray, thr: ThreatBatch, frozen: np.ndarray,
-           latched: np.ndarray, dpx: np.ndarray, dpy: np.ndarray, radius: np.ndarray,
-           gx: np.ndarray, gy: np.ndarray, av: AvoidanceConfig) -> tuple[np.ndarray, ...]:
-    """Eq. 8 for the lanes ``sel``: (side, Σfrx, Σfry, inner?, away course, driver slot).
+def _repel(idx: np.ndarray, k: int, thr: ThreatBatch, frozen: np.ndarray, dpx: np.ndarray,
+           dpy: np.ndarray, radius: np.ndarray, gx: np.ndarray, gy: np.ndarray,
+           speed: np.ndarray, tracks: TrackBatch, av: AvoidanceConfig
+           ) -> tuple[np.ndarray, ...]:
+    """Eq. 8 for the latched tracks only: ``idx`` are their flat (lane-major) indices.
 
-    ``sel`` is every lane (a slice, when most lanes have a latched track) or the indices
-    of the lanes that have one; the per-element arithmetic is the same either way.
+    Returns 1-D arrays over those tracks: (lane, side, frx, fry, acting, inner, d̂x, d̂y,
+    d). Latched tracks are few (most lanes have none at any step), so working on them
+    alone instead of on all B x K slots is what keeps the step within its budget. A new
+    side comes from ĝ alone (``swirl_side: goal``) or from the CPA with the track's
+    velocity (``cpa``, fields.cpa_swirl_side); a frozen one is kept.
     """
-    gx1, gy1 = gx[sel][:, None], gy[sel][:, None]
-    dx, dy, d = obstacle_geometry(dpx[sel], dpy[sel], thr.distance[sel], radius[sel], gx1, gy1)
-    lat, fro = latched[sel], frozen[sel]
-    side = np.where(fro != 0.0, fro, swirl_side(gx1, gy1, dx, dy, av.head_on_side)) * lat
-    frx, fry, acting, inner = repulsive(dx, dy, d, side, gx1, gy1, lat, av)
-    # "Infinite" inner zone: straight away from the nearest obstacle inside R_c.
-    d_in = np.where(inner, d, np.inf)
-    near = first_k(d_in == min_k(d_in)[:, None])
-    any_inner = any_k(inner)
-    away = np.arctan2(pick(dy, near), pick(dx, near))
-    first, engaged = most_urgent(acting, thr.conflict[sel], thr.t_cpa[sel], thr.d_cpa[sel])
-    return (side, sum_k(frx), sum_k(fry), any_inner, away, np.where(any_inner, near, first),
-            engaged)
+    lane = idx // k
+    gxl, gyl = gx.take(lane), gy.take(lane)
+    dx, dy, d = obstacle_geometry(dpx.ravel().take(idx), dpy.ravel().take(idx),
+                                  thr.distance.ravel().take(idx), radius.ravel().take(idx),
+                                  gxl, gyl)
+    fro = frozen.ravel().take(idx)
+    if av.swirl_side == "cpa":
+        xs, ps = tracks.x.reshape(-1, 4), tracks.P.reshape(-1, 16)  # P_v: [1,1] [1,3] [3,3]
+        vx, vy = significant_velocity(xs[:, 1].take(idx), xs[:, 3].take(idx),
+                                      ps[:, 5].take(idx), ps[:, 7].take(idx),
+                                      ps[:, 15].take(idx))
+        fresh = cpa_swirl_side(gxl, gyl, speed.take(lane), vx, vy, dx, dy,
+                               thr.distance.ravel().take(idx),
+                               radius.ravel().take(idx) + av.r_s_m, av.head_on_side)
+    else:
+        fresh = swirl_side(gxl, gyl, dx, dy, av.head_on_side)
+    side = np.where(fro != 0.0, fro, fresh)
+    frx, fry, acting, inner = repulsive(dx, dy, d, side, gxl, gyl, np.True_, av)
+    return lane, side, frx, fry, acting, inner, dx, dy, d
+
+
+def _dense(b: int, k: int, idx: np.ndarray, values: np.ndarray, fill: float | bool) -> np.ndarray:
+    """(B, K) array holding ``values`` at the flat indices ``idx`` and ``fill`` elsewhere."""
+    out = np.full(b * k, fill, dtype=values.dtype)
+    out[idx] = values
+    return out.reshape(b, k)
+
+
+def _repulsion(idx: np.ndarray, thr: ThreatBatch, frozen: np.ndarray, dpx: np.ndarray,
+               dpy: np.ndarray, radius: np.ndarray, gx: np.ndarray, gy: np.ndarray,
+               speed: np.ndarray, tracks: TrackBatch, av: AvoidanceConfig
+               ) -> tuple[np.ndarray, ...]:
+    """Σ f_rep per lane and what follows from it, for the latched tracks ``idx``.
+
+    Returns (Σfrx, Σfry, side (B, K), engaged, driver slot, inner?, away course), all per
+    lane except ``side``. Sums are per lane in slot order (bincount adds in index order),
+    so they do not depend on the batch.
+    """
+    b, k = frozen.shape
+    lane, side, frx, fry, acting, inner, dx, dy, d = _repel(idx, k, thr, frozen, dpx, dpy,
+                                                            radius, gx, gy, speed, tracks, av)
+    acting_bk = _dense(b, k, idx, acting, False)
+    engaged = any_k(acting_bk)
+    if np.count_nonzero(acting) > np.count_nonzero(engaged):  # some lane has a choice
+        slot, _ = most_urgent(acting_bk, thr.conflict, thr.t_cpa, thr.d_cpa)
+    else:
+        slot = first_k(acting_bk)
+    any_inner = np.zeros(b, dtype=bool)
+    away = np.zeros(b)
+    if inner.any():  # "infinite" zone: straight away from the nearest obstacle inside R_c
+        d_in = _dense(b, k, idx, np.where(inner, d, np.inf), np.inf)
+        near = first_k(d_in == min_k(d_in)[:, None])
+        any_inner = any_k(d_in < np.inf)
+        away = np.arctan2(pick(_dense(b, k, idx, dy, 0.0), near),
+                          pick(_dense(b, k, idx, dx, 0.0), near))
+        slot = np.where(any_inner, near, slot)
+    return (np.bincount(lane, frx, minlength=b), np.bincount(lane, fry, minlength=b),
+            _dense(b, k, idx, side, 0.0), engaged, slot, any_inner, away)
 
 
 def guidance_step(state: AvoidState, ego: EgoBatch, tracks: TrackBatch, path: PathBatch,
@@ -103,47 +161,43 @@ def guidance_step(state: AvoidState, ego: EgoBatch, tracks: TrackBatch, path: Pa
                   ) -> tuple[Guidance, AvoidState]:
     """Advance the path, apply the fields, limit the turn; returns (Guidance, new state)."""
     av = cfg.avoidance
-    b = ego.size
     pos, heading, speed = ego.pos, ego.heading, ego.speed
     px, py = pos[:, 0], pos[:, 1]
     hx, hy = np.cos(heading), np.sin(heading)
 
     wp = advance(path, state.waypoint, pos, waypoint_radius(cfg, speed))
-    pcx, pcy, pnx, pny, has_next = legs(path, wp)
-    fax, fay = attractive(px, py, pcx, pcy, pnx, pny, has_next, av.alpha_pf)
+    pcx, pcy, lx, ly, has_next = legs(path, wp)
+    fax, fay = attractive(px, py, pcx, pcy, lx, ly, has_next, av.alpha_pf)
     gx, gy, _ = unit_xy(fax, fay, hx, hy)  # ĝ; the current heading if the field vanishes
 
     x = tracks.x
-    ox, ovx, oy, ovy = x[..., 0], x[..., 1], x[..., 2], x[..., 3]
-    ids = tracks.track_id
-    dpx, dpy = ox - px[:, None], oy - py[:, None]
+    ids = tracks.track_id.astype(np.int64, copy=False)
+    b, k = ids.shape
+    dpx, dpy = x[..., 0] - px[:, None], x[..., 2] - py[:, None]
     radius = track_radius(tracks)
     eligible = tracks.active & tracks.confirmed
-    thr = assess(dpx, dpy, ovx - (speed * hx)[:, None], ovy - (speed * hy)[:, None],
+    thr = assess(dpx, dpy, x[..., 1] - (speed * hx)[:, None], x[..., 3] - (speed * hy)[:, None],
                  radius, eligible, av, sensor_range_m)
 
     frozen = _frozen_side(state, ids)
     latched = eligible & (thr.distance - radius < av.r_a_m) & (thr.conflict | (frozen != 0.0))
-    side = np.zeros(ids.shape)
-    frx = np.zeros(b)
-    fry = np.zeros(b)
-    any_inner = np.zeros(b, dtype=bool)
-    engaged = np.zeros(b, dtype=bool)
-    away = np.zeros(b)
-    slot = np.zeros(b, dtype=np.int64)
-    hot = np.flatnonzero(any_k(latched))
-    if hot.size:  # Eq. 8 only where some track is latched; far lanes skip it entirely
-        sel = slice(None) if 2 * hot.size > b else hot
-        (side[sel], frx[sel], fry[sel], any_inner[sel], away[sel], slot[sel],
-         engaged[sel]) = _repel(sel, thr, frozen, latched, dpx, dpy, radius, gx, gy, av)
-
+    idx = np.flatnonzero(latched)
+    if idx.size:
+        frx, fry, side, engaged, slot, any_inner, away = _repulsion(
+            idx, thr, frozen, dpx, dpy, radius, gx, gy, speed, tracks, av)
+    else:  # nothing latched in any lane: the attraction alone (same arithmetic below)
+        frx = fry = away = np.zeros(b)
+        side = np.zeros((b, k))
+        engaged = any_inner = np.zeros(b, dtype=bool)
+        slot = np.zeros(b, dtype=np.int64)
     fx, fy, _ = unit_xy(fax + frx, fay + fry, hx, hy)
     course_cmd = np.where(any_inner, away, np.arctan2(fy, fx))
     course_cmd = np.where(np.isfinite(course_cmd), course_cmd, heading)
+
     turn_rate, course = limit_turn(heading, course_cmd, dt, cfg.airframe.max_yaw_rate_rad_s)
     guidance = Guidance(course=course, turn_rate=turn_rate,
                         roll=coordinated_roll(turn_rate, speed), engaged=engaged,
-                        track_id=np.where(engaged, pick(ids, slot), -1).astype(np.int64))
+                        track_id=np.where(engaged, pick(ids, slot), -1))
     new_state = AvoidState(waypoint=wp, swirl_side=side,
-                           swirl_track=np.where(latched, ids, -1).astype(np.int64))
+                           swirl_track=np.where(latched, ids, -1))
     return guidance, new_state

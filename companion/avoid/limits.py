@@ -34,7 +34,7 @@ def limit_turn(heading: np.ndarray, course_cmd: np.ndarray, dt: float,
     """
     if not dt > 0.0:
         raise ValueError(f"dt must be > 0 s, got {dt!r}")
-    if not np.all(np.asarray(omega_max) > 0.0):
+    if not (omega_max > 0.0 if isinstance(omega_max, float) else np.all(omega_max > 0.0)):
         raise ValueError(f"omega_max must be > 0 rad/s, got {omega_max!r}")
     err = wrap_angle(np.asarray(course_cmd) - heading)
     rate = np.minimum(np.maximum(err * (1.0 / dt), -omega_max), omega_max)

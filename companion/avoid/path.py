@@ -18,6 +18,7 @@ from functools import cached_property
 
 import numpy as np
 
+from companion.avoid.fields import unit_xy
 from companion.config import Config
 
 _TINY = 1e-12
@@ -51,19 +52,22 @@ class PathBatch:
         return self.n_waypoints.astype(np.int64) - 1
 
     @cached_property
-    def _flat(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(x, y, lane base offset): flat copies for ``take``, which is ~10x faster than
-        2-D fancy indexing in the per-step hot path."""
-        w = self.waypoints.shape[1]
-        return (np.ascontiguousarray(self.waypoints[..., 0]).ravel(),
-                np.ascontiguousarray(self.waypoints[..., 1]).ravel(),
-                np.arange(self.size, dtype=np.int64) * w)
-
-    def at(self, index: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(x, y) of waypoint ``index`` (B,) of each lane (the caller keeps it in range)."""
-        fx, fy, base = self._flat
-        flat = base + index
-        return fx.take(flat), fy.take(flat)
+    def _table(self) -> tuple[np.ndarray, ...]:
+        """Per-waypoint flat (B·W,) arrays, computed once per path and read with ``take``
+        (~10x cheaper than 2-D fancy indexing in the per-step hot path):
+        x, y; the unit leg to the next waypoint (0 at the last one and on zero-length
+        legs); the incoming leg vector (0 at the first); has-next; and the lane offsets.
+        """
+        wp = self.waypoints
+        b, w = wp.shape[:2]
+        real = np.arange(w)[None, :] < self.last[:, None]  # waypoint j has a next one
+        nxt = np.concatenate([wp[:, 1:], wp[:, -1:]], axis=1) - wp
+        nxt = np.where(real[..., None], nxt, 0.0)
+        lx, ly, _ = unit_xy(nxt[..., 0], nxt[..., 1], 0.0, 0.0)
+        inc = np.concatenate([np.zeros((b, 1, 2)), nxt[:, :-1]], axis=1)
+        return (*(np.ascontiguousarray(a).ravel() for a in
+                  (wp[..., 0], wp[..., 1], lx, ly, inc[..., 0], inc[..., 1], real)),
+                np.arange(b, dtype=np.int64) * w)
 
 
 def waypoint_radius(cfg: Config, speed: np.ndarray) -> np.ndarray:
@@ -75,27 +79,26 @@ def waypoint_radius(cfg: Config, speed: np.ndarray) -> np.ndarray:
 
 def legs(path: PathBatch, index: np.ndarray
          ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """(P_c x, y, P_n x, y, has_next) for the current index (B,); P_n = P_c at the last one.
+    """(P_c x, y, unit leg P_c→P_n x, y, has_next) for the current index (B,).
 
-    Components, not (B, 2) stacks: this runs every guidance step.
+    Components, not (B, 2) stacks: this runs every guidance step. At the last waypoint
+    the leg is 0 and has_next False.
     """
-    last = path.last
-    pcx, pcy = path.at(index)
-    pnx, pny = path.at(np.minimum(index + 1, last))
-    return pcx, pcy, pnx, pny, index < last
+    x, y, lx, ly, _, _, real, base = path._table
+    flat = base + index
+    return x.take(flat), y.take(flat), lx.take(flat), ly.take(flat), real.take(flat)
 
 
 def advance(path: PathBatch, index: np.ndarray, pos: np.ndarray,
             r_wp: np.ndarray) -> np.ndarray:
     """The new current-waypoint index (B,) after at most one switch (see module doc)."""
-    last = path.last
-    pcx, pcy = path.at(index)
-    qx, qy = path.at(np.maximum(index - 1, 0))
-    tx, ty = pcx - pos[:, 0], pcy - pos[:, 1]
+    x, y, _, _, ix, iy, real, base = path._table
+    flat = base + index
+    tx, ty = x.take(flat) - pos[:, 0], y.take(flat) - pos[:, 1]
     reached = tx * tx + ty * ty < r_wp * r_wp
-    # Passed: beyond P_c along the incoming leg (only defined from the second waypoint on).
-    passed = (index > 0) & ((pcx - qx) * tx + (pcy - qy) * ty < 0.0)
-    return np.where((reached | passed) & (index < last), index + 1, index)
+    # Passed: beyond P_c along the incoming leg (zero, so never, at the first waypoint).
+    passed = ix.take(flat) * tx + iy.take(flat) * ty < 0.0
+    return np.where((reached | passed) & real.take(flat), index + 1, index)
 
 
 def closest_point(path: PathBatch, pos: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -1,6 +1,6 @@
 """Row-wise reductions over the small track-slot axis K of (B, K) arrays.
 
-numpy's reductions over a short last axis pay a per-row overhead (an ``any`` or ``sum``
+numpy's reductions over a short last axis pay a per-row overhead (an ``any`` or ``min``
 over (1500, 4) costs ~30 µs, a loop over the K columns ~5 µs). The guidance hot path
 runs ~400 times per optimiser generation, so it uses these instead. Each lane is reduced
 in slot order whatever B is, which keeps lane k of a batch equal to lane k alone.
@@ -24,14 +24,6 @@ def min_k(v: np.ndarray) -> np.ndarray:
     out = v[:, 0].copy()
     for k in range(1, v.shape[1]):
         np.minimum(out, v[:, k], out=out)
-    return out
-
-
-def sum_k(v: np.ndarray) -> np.ndarray:
-    """(B,) sum over the last axis of a (B, K) array, in slot order."""
-    out = v[:, 0].copy()
-    for k in range(1, v.shape[1]):
-        out += v[:, k]
     return out
 
 

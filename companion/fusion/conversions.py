@@ -44,7 +44,8 @@ def clamp_spd(r11: np.ndarray, r12: np.ndarray,
     """
     with np.errstate(invalid="ignore", divide="ignore"):
         m = 0.5 * (r11 + r22)
-        h = np.hypot(0.5 * (r11 - r22), r12)
+        d = 0.5 * (r11 - r22)
+        h = np.sqrt(d * d + r12 * r12)  # hypot is ~5x slower and overflow is no concern here
         l1 = m - h
         l2 = m + h
         bad = l1 < MIN_EIGENVALUE
@@ -102,6 +103,20 @@ def polar_to_cartesian(r: np.ndarray, a: np.ndarray, sigma_r: float, sigma_a: fl
 
     ``r`` and ``a`` broadcast against each other; NaN ranges give NaN outputs.
     """
+    x, y, r11, r12, r22 = polar_planes(r, a, sigma_r, sigma_a, method)
+    z = np.empty((*x.shape, 2))
+    z[..., 0] = x
+    z[..., 1] = y
+    return z, stack2x2(r11, r12, r12, r22)
+
+
+def polar_planes(r: np.ndarray, a: np.ndarray, sigma_r: float, sigma_a: float,
+                 method: str = "unbiased") -> tuple[np.ndarray, ...]:
+    """``polar_to_cartesian`` as separate planes ``(x, y, R11, R12, R22)`` (R symmetric).
+
+    The fusion hot path works on planes (one flat vector op per element) and writes them
+    straight into its own plane-major detection arrays, so it calls this directly.
+    """
     if method not in METHODS:
         raise ValueError(f"unknown conversion {method!r}; expected one of {', '.join(METHODS)}")
     if not (sigma_r >= 0.0 and sigma_a >= 0.0):
@@ -109,22 +124,15 @@ def polar_to_cartesian(r: np.ndarray, a: np.ndarray, sigma_r: float, sigma_a: fl
     r, a = np.broadcast_arrays(np.asarray(r, dtype=float), np.asarray(a, dtype=float))
     c, s = np.cos(a), np.sin(a)
     var_r, var_a = float(sigma_r) ** 2, float(sigma_a) ** 2
-    z = np.empty((*r.shape, 2))
     if method == "unbiased":
-        inv_lam = np.exp(0.5 * var_a)
-        z[..., 0] = inv_lam * r * c
-        z[..., 1] = inv_lam * r * s
+        k = np.exp(0.5 * var_a)
     elif method == "debiased":
         k = 1.0 - (np.exp(-var_a) - np.exp(-0.5 * var_a))  # x_d = r c - mu_x
-        z[..., 0] = k * r * c
-        z[..., 1] = k * r * s
     else:
-        z[..., 0] = r * c
-        z[..., 1] = r * s
+        k = None
+    rc, rs = (r * c, r * s) if k is None else (k * r * c, k * r * s)
     if method == "identity":
-        one, zero = np.ones(r.shape), np.zeros(r.shape)
-        return z, stack2x2(one, zero, zero, one)
+        return rc, rs, np.ones(r.shape), np.zeros(r.shape), np.ones(r.shape)
     r11, r12, r22 = {"unbiased": _unbiased, "standard": _standard,
                      "debiased": _debiased}[method](r, c, s, var_r, var_a)
-    r11, r12, r22 = clamp_spd(r11, r12, r22)
-    return z, stack2x2(r11, r12, r12, r22)
+    return (rc, rs, *clamp_spd(r11, r12, r22))

@@ -18,7 +18,7 @@ import numpy as np
 
 from companion.batch import EgoBatch, SensorFrameBatch
 from companion.config import SENSOR_KINDS, Config
-from companion.fusion.conversions import polar_to_cartesian
+from companion.fusion.conversions import polar_planes
 from companion.fusion.lidar import extract_circles
 
 
@@ -71,63 +71,101 @@ def _check_frame(frame: SensorFrameBatch, B: int, n_sensors: int) -> None:
                              f"({B},), got {np.shape(getattr(frame, name))}")
 
 
-def _sensor_frame_detections(frame: SensorFrameBatch, cfg: Config):
-    """(z, R, diameter, valid) in the sensor frame for one frame."""
+def _rotate(yaw: np.ndarray, x, y, r00, r01, r11) -> tuple[np.ndarray, ...]:
+    """Rotate sensor-frame points and covariances (N, B) by C(yaw (B,)): z' = C z, C R Cᵀ."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    cc, ss, cs = c * c, s * s, c * s
+    return (c * x - s * y, s * x + c * y, cc * r00 - 2.0 * cs * r01 + ss * r11,
+            cs * (r00 - r11) + (cc - ss) * r01, ss * r00 + 2.0 * cs * r01 + cc * r11)
+
+
+def _frame_planes(frame: SensorFrameBatch, yaw: np.ndarray, cfg: Config) -> tuple[np.ndarray, ...]:
+    """World-aligned (x, y, R00, R01, R11, diameter, valid) of one frame relative to the
+    sensor, each (N, B); ``yaw`` (B,) is the sensor's world yaw ψ + β_mount.
+
+    Column-major over the frame's N outputs so they drop straight into the plane-major
+    detection arrays. Entries that are not valid are don't-care (finite or NaN).
+
+    Radar targets and single laser beams are polar measurements whose conversion (every
+    method of ``conversions.py``) is rotation-covariant: converting at the world bearing
+    α + yaw gives C z and C R Cᵀ directly, without a separate rotation. LIDAR circles are
+    built in the sensor frame and rotated.
+    """
     sensor = cfg.sensors[frame.sensor_index]
     ranges = np.asarray(frame.ranges, dtype=float)
+    if frame.kind == "lidar" and ranges.shape[1] > 1:
+        c = extract_circles(ranges, frame.bearings, frame.sigma_r, frame.sigma_a,
+                            sensor.angular_step_rad, cfg.fusion.min_diameter_m,
+                            cfg.fusion.lidar_breakpoint_rad)
+        planes = _rotate(yaw, c.centre[..., 0].T, c.centre[..., 1].T, c.R[..., 0, 0].T,
+                         c.R[..., 0, 1].T, c.R[..., 1, 1].T)
+        return (*planes, c.diameter.T, c.valid.T)
+    r = np.ascontiguousarray(ranges.T)
+    bearings = np.asarray(frame.bearings, dtype=float)
+    world = (bearings[:, None] if bearings.ndim == 1 else bearings.T) + yaw
+    with np.errstate(invalid="ignore"):
+        valid = np.isfinite(r) & (r > 0.0)
     if frame.kind == "radar":
-        with np.errstate(invalid="ignore"):
-            valid = np.isfinite(ranges) & (ranges > 0.0)
-        z, R = polar_to_cartesian(np.where(valid, ranges, 0.0), frame.bearings,
-                                  frame.sigma_r, frame.sigma_a, cfg.fusion.radar_conversion)
-        R = np.where(valid[..., None, None], R, np.eye(2))
-        return z, R, np.full(valid.shape, np.nan), valid
+        planes = polar_planes(np.where(valid, r, 0.0), world, frame.sigma_r, frame.sigma_a,
+                              cfg.fusion.radar_conversion)
+        return (*planes, np.full(valid.shape, np.nan), valid)
+    # A single beam is a one-point cluster (lidar.py): centre = the point, R = R_lin,
+    # D = max(r·width, D_min); computed here without the clustering machinery.
     width = sensor.angular_step_rad if frame.kind == "lidar" else sensor.fov_rad
-    c = extract_circles(ranges, frame.bearings, frame.sigma_r, frame.sigma_a, width,
-                        cfg.fusion.min_diameter_m, cfg.fusion.lidar_breakpoint_rad)
-    return c.centre, c.R, c.diameter, c.valid
+    planes = polar_planes(np.where(valid, r, np.nan), world, frame.sigma_r, frame.sigma_a,
+                          "standard")
+    with np.errstate(invalid="ignore"):
+        spot = np.maximum(r * width, cfg.fusion.min_diameter_m)
+    return (*planes, spot, valid)
+
+
+#: Planes of the detection buffer: z (2), R (2x2), diameter, range.
+_Z, _R, _D, _RANGE = 0, 2, 6, 7
 
 
 def frames_to_detections(frames: Sequence[SensorFrameBatch], ego: EgoBatch,
                          cfg: Config) -> DetectionBatch:
-    """All sensors' looks of one step as one world-frame ``DetectionBatch``."""
+    """All sensors' looks of one step as one world-frame ``DetectionBatch``.
+
+    The arrays are views of plane-major buffers (M, B) per element, filled frame by frame
+    in column slices: each element is a flat vector op, and the tracker reads contiguous
+    planes.
+    """
     B = ego.size
-    zs, Rs, Ds, vs, idx = [], [], [], [], []
-    looked = np.zeros(B, dtype=bool)
+    widths = []
     for frame in frames:
         _check_frame(frame, B, len(cfg.sensors))
-        z, R, D, valid = _sensor_frame_detections(frame, cfg)
+        widths.append(np.shape(frame.ranges)[1])
+    M = sum(widths)
+    buf = np.empty((8, M, B))
+    valid = np.empty((M, B), bool)
+    sensor = np.empty((M, B), np.int64)
+    looked = np.zeros(B, dtype=bool)
+    c0 = 0
+    for frame, n in zip(frames, widths, strict=True):
+        sl = slice(c0, c0 + n)
+        c0 += n
+        yaw = np.asarray(frame.mount_yaw, dtype=float) + ego.heading
+        x, y, r00, r01, r11, diam, ok = _frame_planes(frame, yaw, cfg)
         fresh = np.asarray(frame.fresh, dtype=bool)
         looked |= fresh
-        zs.append(z)
-        Rs.append(R)
-        Ds.append(D)
-        vs.append(valid & fresh[:, None])
-        idx.append(np.full(valid.shape, frame.sensor_index, dtype=np.int64))
-    if not frames:
-        e = np.zeros((B, 0))
-        return DetectionBatch(z=np.zeros((B, 0, 2)), R=np.zeros((B, 0, 2, 2)), diameter=e,
-                              sensor_index=e.astype(np.int64), valid=e.astype(bool), range=e,
-                              looked=looked)
-    zs_, Rs_ = np.concatenate(zs, axis=1), np.concatenate(Rs, axis=1)
-    valid = np.concatenate(vs, axis=1)
-    yaw = np.concatenate([np.broadcast_to(np.asarray(f.mount_yaw, dtype=float)[:, None],
-                                          v.shape) for f, v in zip(frames, vs, strict=True)],
-                         axis=1) + ego.heading[:, None]
-    c, s = np.cos(yaw), np.sin(yaw)
-    x, y = zs_[..., 0], zs_[..., 1]
-    z = np.empty_like(zs_)
-    z[..., 0] = ego.pos[:, None, 0] + c * x - s * y
-    z[..., 1] = ego.pos[:, None, 1] + s * x + c * y
-    r00, r01, r11 = Rs_[..., 0, 0], Rs_[..., 0, 1], Rs_[..., 1, 1]
-    cc, ss, cs = c * c, s * s, c * s
-    R = np.empty_like(Rs_)
-    R[..., 0, 0] = cc * r00 - 2.0 * cs * r01 + ss * r11
-    R[..., 1, 1] = ss * r00 + 2.0 * cs * r01 + cc * r11
-    R[..., 0, 1] = R[..., 1, 0] = cs * (r00 - r11) + (cc - ss) * r01
-    rng = np.where(valid, np.hypot(x, y), np.nan)
-    return DetectionBatch(z=np.where(valid[..., None], z, 0.0),
-                          R=np.where(valid[..., None, None], R, np.eye(2)),
-                          diameter=np.where(valid, np.concatenate(Ds, axis=1), np.nan),
-                          sensor_index=np.concatenate(idx, axis=1), valid=valid, range=rng,
+        v = valid[sl]
+        np.logical_and(ok, fresh, out=v)
+        sensor[sl] = frame.sensor_index
+        np.add(x, ego.pos[:, 0], out=buf[_Z, sl])
+        np.add(y, ego.pos[:, 1], out=buf[_Z + 1, sl])
+        buf[_R, sl] = r00
+        buf[_R + 1, sl] = r01
+        buf[_R + 2, sl] = r01
+        buf[_R + 3, sl] = r11
+        buf[_D, sl] = diam
+        buf[_RANGE, sl] = np.sqrt(x * x + y * y)  # hypot is ~10x slower; metres never overflow
+        # Finite filler where there is no detection (z = 0, R = I; NaN size and range).
+        invalid = ~v
+        for plane, fill in ((_Z, 0.0), (_Z + 1, 0.0), (_R, 1.0), (_R + 1, 0.0), (_R + 2, 0.0),
+                            (_R + 3, 1.0), (_D, np.nan), (_RANGE, np.nan)):
+            np.copyto(buf[plane, sl], fill, where=invalid)
+    R = buf[_R:_R + 4].reshape(2, 2, M, B).transpose(3, 2, 0, 1)
+    return DetectionBatch(z=buf[_Z:_Z + 2].transpose(2, 1, 0), R=R, diameter=buf[_D].T,
+                          sensor_index=sensor.T, valid=valid.T, range=buf[_RANGE].T,
                           looked=looked)

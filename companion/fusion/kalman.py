@@ -19,6 +19,8 @@ import numpy as np
 #: State indices observed by H = [[1, 0, 0, 0], [0, 0, 1, 0]].
 POS = (0, 2)
 PROCESS_NOISE_MODELS: tuple[str, ...] = ("dwna", "cwna")
+#: The upper triangle (i <= j) of a 4x4 covariance; the lower one is its mirror.
+UPPER = tuple((i, j) for i in range(4) for j in range(i, 4))
 
 
 def cv_transition(dt: float) -> np.ndarray:
@@ -49,41 +51,71 @@ def process_noise(dt: float, sigma_a: float, model: str = "dwna") -> np.ndarray:
 
 def empty_state(shape: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
     """Uninitialised x (shape + (4,)) and P (shape + (4, 4)), plane-major in memory."""
-    n = len(shape)
-    x = np.moveaxis(np.empty((4, *shape)), 0, n)
-    P = np.moveaxis(np.empty((4, 4, *shape)), (0, 1), (n, n + 1))
-    return x, P
+    return from_planes(np.empty((4, *shape)), np.empty((4, 4, *shape)))
 
 
-def _left_multiply(F: np.ndarray, rows: list[np.ndarray]) -> list[np.ndarray]:
-    """[Σ_l F[i, l] rows[l] for i]; zero entries skipped, unit entries not multiplied."""
-    out = []
-    for i in range(F.shape[0]):
-        acc = None
-        for l_, f in enumerate(F[i]):
-            if f == 0.0:
-                continue
-            term = rows[l_] if f == 1.0 else f * rows[l_]
-            acc = term if acc is None else acc + term
-        out.append(np.zeros_like(rows[0]) if acc is None else acc)
-    return out
+def as_planes(x: np.ndarray, P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Views X (4, ...) and P (4, 4, ...) of x (..., 4), P (..., 4, 4): X[i] is element i.
+
+    For plane-major storage (what every function here returns) the planes are contiguous.
+    """
+    return np.moveaxis(x, -1, 0), np.moveaxis(P, (-2, -1), (0, 1))
+
+
+def from_planes(X: np.ndarray, P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The documented (..., 4) / (..., 4, 4) views of plane stacks X (4, ...), P (4, 4, ...)."""
+    n = X.ndim - 1
+    return np.moveaxis(X, 0, n), np.moveaxis(P, (0, 1), (n, n + 1))
+
+
+def _combine(coeffs: np.ndarray, planes) -> np.ndarray:
+    """Σ_l coeffs[l] planes(l); zero coefficients skipped, unit ones not multiplied.
+
+    ``planes`` is a callable l -> plane, so planes whose coefficient is zero are never built.
+    """
+    acc = None
+    for l_, f in enumerate(coeffs):
+        if f == 0.0:
+            continue
+        term = planes(l_) if f == 1.0 else f * planes(l_)
+        acc = term if acc is None else acc + term
+    return np.zeros_like(planes(0)) if acc is None else acc
 
 
 def predict(x: np.ndarray, P: np.ndarray, F: np.ndarray,
             Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """x⁻ = F x, P⁻ = F P Fᵀ + Q for x (..., 4), P (..., 4, 4); F, Q (4, 4)."""
-    shape = x.shape[:-1]
-    xo, Po = empty_state(shape)
-    for i, xi in enumerate(_left_multiply(F, [x[..., j] for j in range(4)])):
-        xo[..., i] = xi
-    # F P: rows of P are (..., 4) slabs; then (F P) Fᵀ acts on the columns.
-    fp = _left_multiply(F, [P[..., j, :] for j in range(4)])
-    cols = _left_multiply(F, [np.stack([fp[i][..., j] for i in range(4)], 0)
-                              for j in range(4)])
-    for j in range(4):
-        for i in range(4):
-            Po[..., i, j] = cols[j][i] + Q[i, j] if Q[i, j] != 0.0 else cols[j][i]
-    return xo, Po
+    return from_planes(*predict_planes(*as_planes(x, P), F, Q))
+
+
+def predict_planes(X: np.ndarray, P: np.ndarray, F: np.ndarray,
+                   Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``predict`` on plane stacks X (4, ...), P (4, 4, ...); returns new plane stacks.
+
+    Element by element, so the zero and unit entries of F (CV: 12 of 16) cost nothing.
+    P and Q are covariances: the upper triangle of F P Fᵀ + Q is computed (from P's upper
+    triangle) and mirrored, and (F P)[i, l] is only formed where that triangle needs it.
+    """
+    Xo = np.empty(X.shape)
+    Po = np.empty(P.shape)
+    for i in range(4):
+        Xo[i] = _combine(F[i], lambda l_: X[l_])
+    fp: dict[tuple[int, int], np.ndarray] = {}
+
+    def fp_at(i, n):  # (F P)[i, n]
+        if (i, n) not in fp:
+            fp[i, n] = _combine(F[i], lambda l_: P[min(l_, n), max(l_, n)])
+        return fp[i, n]
+
+    for i, j in UPPER:
+        v = _combine(F[j], lambda n, i=i: fp_at(i, n))
+        if Q[i, j] != 0.0:
+            np.add(v, Q[i, j], out=Po[i, j])
+        else:
+            Po[i, j] = v
+        if j != i:
+            Po[j, i] = Po[i, j]
+    return Xo, Po
 
 
 def innovation(x: np.ndarray, P: np.ndarray, z: np.ndarray,
@@ -106,45 +138,66 @@ def innovation(x: np.ndarray, P: np.ndarray, z: np.ndarray,
 
 def mahalanobis2(y: np.ndarray, S: np.ndarray) -> np.ndarray:
     """yᵀ S⁻¹ y with the closed-form 2x2 inverse."""
-    y0, y1 = y[..., 0], y[..., 1]
-    s00, s01, s10, s11 = S[..., 0, 0], S[..., 0, 1], S[..., 1, 0], S[..., 1, 1]
+    return mahalanobis2_planes(y[..., 0], y[..., 1], S[..., 0, 0], S[..., 0, 1], S[..., 1, 0],
+                               S[..., 1, 1])
+
+
+def mahalanobis2_planes(y0, y1, s00, s01, s10, s11) -> np.ndarray:
+    """``mahalanobis2`` on element planes (any broadcasting shapes)."""
     det = s00 * s11 - s01 * s10
     return (s11 * y0 * y0 - (s01 + s10) * y0 * y1 + s00 * y1 * y1) / det
 
 
-def _joseph(x, P, z, R):
-    """Joseph-form update on flat batches: x (..., 4), P (..., 4, 4), z (..., 2), R."""
-    shape = x.shape[:-1]
-    y0 = z[..., 0] - x[..., 0]
-    y1 = z[..., 1] - x[..., 2]
-    r00, r01, r10, r11 = R[..., 0, 0], R[..., 0, 1], R[..., 1, 0], R[..., 1, 1]
-    s00 = P[..., 0, 0] + r00
-    s01 = P[..., 0, 2] + r01
-    s10 = P[..., 2, 0] + r10
-    s11 = P[..., 2, 2] + r11
+def joseph_planes(X: np.ndarray, P: np.ndarray, z0, z1, r00, r01, r10, r11,
+                  mask: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Joseph-form update on plane stacks X (4, ...), P (4, 4, ...) with z, R as planes.
+
+    Returns new plane stacks. Every element is one flat vector op over all lanes and slots.
+    P is a covariance, so only its upper triangle is read and the result's upper triangle
+    is computed and mirrored (10 of 16 elements). Where ``mask`` is False the gain is set to
+    zero, which returns X and P there exactly (x + 0 = x) at the cost of 4 selects instead
+    of selecting all 20 output planes; z and R there only need to be finite.
+    """
+    def p(i, j):
+        return P[min(i, j), max(i, j)]
+
+    y0 = z0 - X[0]
+    y1 = z1 - X[2]
+    s00 = P[0, 0] + r00
+    s01 = P[0, 2] + r01
+    s10 = P[0, 2] + r10
+    s11 = P[2, 2] + r11
     det = s00 * s11 - s01 * s10
     i00, i01, i10, i11 = s11 / det, -s01 / det, -s10 / det, s00 / det
-    # K = P Hᵀ S⁻¹: two gain columns, each (..., 4) as a list of planes.
-    ph0 = [P[..., i, 0] for i in range(4)]
-    ph1 = [P[..., i, 2] for i in range(4)]
-    k0 = [ph0[i] * i00 + ph1[i] * i10 for i in range(4)]
-    k1 = [ph0[i] * i01 + ph1[i] * i11 for i in range(4)]
-    xo, Po = empty_state(shape)
+    if mask is not None:
+        i00, i01, i10, i11 = (np.where(mask, v, 0.0) for v in (i00, i01, i10, i11))
+    # K = P Hᵀ S⁻¹: two gain columns, each a list of 4 planes.
+    k0 = [p(i, 0) * i00 + p(i, 2) * i10 for i in range(4)]
+    k1 = [p(i, 0) * i01 + p(i, 2) * i11 for i in range(4)]
+    Xo = np.empty(np.broadcast_shapes(X.shape, (4, *np.shape(y0))))
+    Po = np.empty((4, *Xo.shape))
     for i in range(4):
-        xo[..., i] = x[..., i] + k0[i] * y0 + k1[i] * y1
+        Xo[i] = X[i] + k0[i] * y0 + k1[i] * y1
     # Joseph: P = A P Aᵀ + K R Kᵀ with A = I − K H.
     # G = A P: G[i, j] = P[i, j] − K0[i] P[0, j] − K1[i] P[2, j].
-    g = [[P[..., i, j] - k0[i] * P[..., 0, j] - k1[i] * P[..., 2, j] for j in range(4)]
-         for i in range(4)]
     # (A P Aᵀ)[i, j] = G[i, j] − G[i, 0] K0[j] − G[i, 2] K1[j];
     # (K R Kᵀ)[i, j] = KR0[i] K0[j] + KR1[i] K1[j].
     for i in range(4):
-        a0 = (k0[i] * r00 + k1[i] * r10) - g[i][0]
-        a1 = (k0[i] * r01 + k1[i] * r11) - g[i][2]
-        for j in range(4):
-            Po[..., i, j] = g[i][j] + a0 * k0[j] + a1 * k1[j]
-    return xo, Po
+        g = {j: p(i, j) - k0[i] * p(0, j) - k1[i] * p(2, j) for j in {0, 2, *range(i, 4)}}
+        a0 = (k0[i] * r00 + k1[i] * r10) - g[0]
+        a1 = (k0[i] * r01 + k1[i] * r11) - g[2]
+        for j in range(i, 4):
+            Po[i, j] = g[j] + a0 * k0[j] + a1 * k1[j]
+            if j != i:
+                Po[j, i] = Po[i, j]
+    return Xo, Po
 
+
+def _joseph(x, P, z, R):
+    """Joseph-form update on flat batches: x (..., 4), P (..., 4, 4), z (..., 2), R."""
+    X, Pp = as_planes(x, P)
+    return from_planes(*joseph_planes(X, Pp, z[..., 0], z[..., 1], R[..., 0, 0], R[..., 0, 1],
+                                      R[..., 1, 0], R[..., 1, 1]))
 
 def update(x: np.ndarray, P: np.ndarray, z: np.ndarray, R: np.ndarray,
            mask: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -171,3 +224,15 @@ def update(x: np.ndarray, P: np.ndarray, z: np.ndarray, R: np.ndarray,
         xo[idx] = xs
         Po[idx] = Ps
     return xo, Po
+
+
+def update_planes(X: np.ndarray, P: np.ndarray, z0, z1, r00, r01, r10, r11,
+                  mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Masked Joseph update on plane stacks; where ``mask`` is False X, P are kept exactly.
+
+    Every entry is computed (cheaper than gathering the masked entries when most of them
+    are updated, the tracker's case) with a zero gain where the mask is False. z, R there
+    only need to be finite.
+    """
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        return joseph_planes(X, P, z0, z1, r00, r01, r10, r11, mask)

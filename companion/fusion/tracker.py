@@ -21,15 +21,16 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from companion.avoid.rowwise import any_k
 from companion.batch import EgoBatch, TrackBatch
 from companion.config import Config
 from companion.fusion import kalman
 from companion.fusion.detections import DetectionBatch
 from companion.fusion.diameter import diameter_gain, filter_diameter
 from companion.fusion.weighted import (
-    differential_weight,
-    fuse,
-    fusion_coefficients,
+    differential_weight_planes,
+    fuse_planes,
+    sensor_coefficients,
     smooth_weight,
 )
 
@@ -74,33 +75,132 @@ def init_tracker(batch: int, cfg: Config, n_sensors: int) -> TrackerState:
                         track_id=np.full((B, K), -1, np.int64), last_update=np.zeros((B, K)))
     return TrackerState(tracks=tracks, t=float("nan"), hits=np.zeros((B, K), np.int64),
                         looks=np.zeros((B, K), np.int64), diameter_known=np.zeros((B, K), bool),
-                        next_id=np.zeros(B, np.int64), mem_z=np.zeros((B, K, S, 2)),
-                        mem_var=np.zeros((B, K, S)), mem_t=np.full((B, K, S), np.nan),
-                        mem_w=np.full((B, K, S), np.nan))
+                        next_id=np.zeros(B, np.int64),
+                        mem_z=_lane_major(np.zeros((2, S, B, K))),
+                        mem_var=_lane_major(np.zeros((S, B, K))),
+                        mem_t=_lane_major(np.full((S, B, K), np.nan)),
+                        mem_w=_lane_major(np.full((S, B, K), np.nan)))
 
 
-def _associate(d2: np.ndarray, gated: np.ndarray, sensor: np.ndarray, n_sensors: int,
-               n_slots: int) -> np.ndarray:
-    """Greedy nearest neighbour per sensor: (B, K, S) detection column or −1."""
-    B, K, _ = d2.shape
-    assoc = np.full((B, K, n_sensors), -1, np.int64)
-    for s in range(n_sensors):
-        cols = np.flatnonzero((sensor == s).any(axis=0))
-        if cols.size == 0:
+def _lane_major(a: np.ndarray) -> np.ndarray:
+    """The documented (B, K, S[, 2]) view of sensor-major memory (S, B, K) or (2, S, B, K)."""
+    return a.transpose(1, 2, 0) if a.ndim == 3 else a.transpose(2, 3, 1, 0)
+
+
+def _sensor_major(a: np.ndarray) -> np.ndarray:
+    """(S, B, K) or (2, S, B, K) view of a (B, K, S[, 2]) array: the inverse of _lane_major."""
+    return a.transpose(2, 0, 1) if a.ndim == 3 else a.transpose(3, 2, 0, 1)
+
+
+def _greedy_rounds(cost: np.ndarray) -> np.ndarray:
+    """Greedy nearest neighbour on a dense cost (n, K, m), inf = not allowed: (n, K) column
+    or −1. Each round takes every lane's smallest cost left (argmin: ties to the lowest
+    slot, then column) and strikes its row and column. Only run on the few contested lanes.
+    """
+    n, K, m = cost.shape
+    out = np.full((n, K), -1, np.int64)
+    flat = cost.reshape(n, K * m)
+    for _ in range(min(K, m)):
+        j = np.argmin(flat, axis=1)
+        lanes = np.flatnonzero(np.isfinite(flat[np.arange(n), j]))
+        if lanes.size == 0:
+            break
+        k, c = np.divmod(j[lanes], m)
+        out[lanes, k] = c
+        cost[lanes, k, :] = np.inf
+        cost[lanes, :, c] = np.inf
+    return out
+
+
+@dataclass(frozen=True)
+class _Gated:
+    """The gated (slot, column, lane) pairs as flat lists, with their d² (few per lane)."""
+
+    k: np.ndarray
+    i: np.ndarray
+    b: np.ndarray
+    d2: np.ndarray
+
+
+def _gate(X: np.ndarray, P: np.ndarray, active: np.ndarray, planes: np.ndarray,
+          valid: np.ndarray, chi2: float) -> _Gated:
+    """Every (active slot, valid column, lane) pair with Mahalanobis d² ≤ χ².
+
+    A Mahalanobis distance is at least each axis' own normalised square, d² ≥ y_a²/S_aa,
+    so all K·M·B pairs are first screened with that per-axis test (a few cheap flat ops,
+    with a 1e-9 relative margin so rounding can never screen out a gated pair), and the
+    exact d² is computed only on the pairs left. Inactive slots and invalid columns get a
+    −inf threshold, which folds the masks into the same comparison.
+    """
+    B, K = active.shape
+    margin = chi2 * (1.0 + 1e-9)
+    z0, z1, r00, r01, r10, r11 = planes[:6]
+
+    def slot(a):  # (B, K) plane -> contiguous (K, 1, B): strided broadcasts are ~3x slower
+        return np.ascontiguousarray(a.T)[:, None, :]
+
+    near = None
+    for x, p, z, r in ((X[0], P[0, 0], z0, r00), (X[2], P[2, 2], z1, r11)):
+        y = z - slot(x)
+        y *= y
+        y -= np.where(valid, margin * r, -np.inf)
+        inside = y <= slot(np.where(active, margin * p, -np.inf))
+        near = inside if near is None else near & inside
+    # 1-D flatnonzero + divmod: np.nonzero on a 3-D mask is several times slower.
+    kM, b = np.divmod(np.flatnonzero(near), B)
+    k, i = np.divmod(kM, planes.shape[1])
+    bk, ib = b * K + k, i * B + b
+
+    def at_slot(a):
+        return np.ascontiguousarray(a).ravel().take(bk)
+
+    def at_col(a):
+        return a.ravel().take(ib)
+
+    with np.errstate(invalid="ignore", divide="ignore"):
+        d2 = kalman.mahalanobis2_planes(
+            at_col(z0) - at_slot(X[0]), at_col(z1) - at_slot(X[2]),
+            at_slot(P[0, 0]) + at_col(r00), at_slot(P[0, 2]) + at_col(r01),
+            at_slot(P[2, 0]) + at_col(r10), at_slot(P[2, 2]) + at_col(r11))
+        keep = np.flatnonzero(d2 <= chi2)
+    return _Gated(k[keep], i[keep], b[keep], d2[keep])
+
+
+def _associate(g: _Gated, sensor: np.ndarray, n_sensors: int, K: int) -> np.ndarray:
+    """Greedy nearest neighbour per sensor on the gated pairs: (S, K, B) column or −1.
+
+    Gates are tight, so most lanes have no slot with two gated detections of one sensor
+    and no detection in two slots' gates; greedy then takes every gated pair, which is done
+    directly on the lists. Only the (sensor, lane) problems with a contested slot or column
+    run the rounds of ``_greedy_rounds`` on a small dense cost.
+    """
+    M, B = sensor.shape
+    assoc = np.full((n_sensors, K, B), -1, np.int64)
+    s = sensor.ravel().take(g.i * B + g.b)
+    ok = (s >= 0) & (s < n_sensors)
+    k, i, b, d2, s = g.k[ok], g.i[ok], g.b[ok], g.d2[ok], s[ok]
+    rows, cols = (s * K + k) * B + b, i * B + b
+    contested = ((np.bincount(rows, minlength=n_sensors * K * B)[rows] > 1)
+                 | (np.bincount(cols, minlength=M * B)[cols] > 1))
+    lane_of = s * B + b  # one greedy problem per (sensor, lane)
+    clash = np.zeros(n_sensors * B, bool)
+    clash[lane_of[contested]] = True
+    easy = ~clash[lane_of]
+    assoc[s[easy], k[easy], b[easy]] = i[easy]
+    for sn in range(n_sensors):
+        hard = np.flatnonzero(clash[sn * B:(sn + 1) * B])
+        if hard.size == 0:
             continue
-        ok_s = gated[:, :, cols] & (sensor[:, cols] == s)[:, None, :]
-        cost = np.where(ok_s, d2[:, :, cols], np.inf).reshape(B, -1)
-        ms = cols.size
-        for _ in range(min(n_slots, ms)):
-            j = np.argmin(cost, axis=1)
-            lanes = np.flatnonzero(np.isfinite(cost[np.arange(B), j]))
-            if lanes.size == 0:
-                break
-            k, m = np.divmod(j[lanes], ms)
-            assoc[lanes, k, s] = cols[m]
-            c3 = cost.reshape(B, K, ms)
-            c3[lanes, k, :] = np.inf
-            c3[lanes, :, m] = np.inf
+        mine = np.flatnonzero(~easy & (s == sn))
+        where_hard = np.full(B, -1, np.int64)
+        where_hard[hard] = np.arange(hard.size)
+        cols_s = np.flatnonzero((sensor[:, hard] == sn).any(axis=1))
+        where_col = np.full(M, -1, np.int64)
+        where_col[cols_s] = np.arange(cols_s.size)
+        cost = np.full((hard.size, K, cols_s.size), np.inf)
+        cost[where_hard[b[mine]], k[mine], where_col[i[mine]]] = d2[mine]
+        local = _greedy_rounds(cost).T
+        assoc[sn][:, hard] = np.where(local >= 0, cols_s[local], -1)
     return assoc
 
 
@@ -108,9 +208,66 @@ def _count_bits(v: np.ndarray) -> np.ndarray:
     return np.bitwise_count(v).astype(np.int64)
 
 
+#: Rows of the tracker's stacked detection planes.
+_PLANES = ("z0", "z1", "r00", "r01", "r10", "r11", "diameter")
+_FILLER = (0.0, 0.0, 1.0, 0.0, 0.0, 1.0, np.nan)
+
+
+def _detection_planes(det: DetectionBatch):
+    """(7, Mc, B) planes of z, R, diameter plus valid, sensor (Mc, B), for the Mc columns
+    that hold a detection in some lane (LIDAR frames have many empty ones).
+
+    Column-major with the lanes last, so slices and reductions over slots and columns are
+    flat vector ops; plane-major input (``frames_to_detections``) is copied as whole blocks.
+    """
+    valid, sensor = det.valid.T, det.sensor_index.T
+    cols = np.flatnonzero(valid.any(axis=1))
+    B = valid.shape[1]
+    if cols.size == 0:  # one filler column keeps the shapes uniform; nothing is valid
+        planes = np.array(_FILLER)[:, None, None] * np.ones((1, 1, B))
+        return planes, np.zeros((1, B), bool), np.full((1, B), -1, np.int64)
+    planes = np.stack([det.z[..., 0].T, det.z[..., 1].T, det.R[..., 0, 0].T, det.R[..., 0, 1].T,
+                       det.R[..., 1, 0].T, det.R[..., 1, 1].T, det.diameter.T])
+    if cols.size < valid.shape[0]:
+        planes, valid, sensor = planes[:, cols], valid[cols], sensor[cols]
+    return planes, valid, sensor
+
+
+def _weighted_fusion(meas: np.ndarray, wbar: np.ndarray, has: np.ndarray,
+                     tau: float) -> np.ndarray:
+    """Fused (z0, z1, R00, R01, R10, R11, D) (7, B, K) of the sensors' measurements
+    ``meas`` (7, S, B, K) by the weighted filter (weighted.py).
+
+    A track seen by one sensor gets coefficient 1 for it, and the fused values are that
+    sensor's values exactly (1·z + 0·z' = z), so they are taken directly; the weights are
+    only evaluated for the few tracks that several sensors saw this step.
+    """
+    S, B, K = has.shape
+    n = B * K
+    first = np.zeros((B, K), np.int64)
+    count = has[0].astype(np.int64)
+    for s in range(S - 1, 0, -1):
+        np.copyto(first, s, where=has[s])
+        count += has[s]
+    np.copyto(first, 0, where=has[0])
+    flat = meas.reshape(len(_PLANES), S * n)
+    fused = flat.take(first.ravel() * n + np.arange(n), axis=1)
+    many = np.flatnonzero(count.ravel() > 1)
+    if many.size:
+        sub = meas.reshape(len(_PLANES), S, n)[:, :, many]
+        a = sensor_coefficients(wbar.reshape(S, n)[:, many], has.reshape(S, n)[:, many], tau)
+        fused[:, many] = fuse_planes(*sub, a)
+    return fused.reshape(len(_PLANES), B, K)
+
+
 def tracker_step(state: TrackerState, det: DetectionBatch, ego: EgoBatch, t: float,
                  cfg: Config) -> TrackerState:
-    """Advance the tracker to time ``t`` (s) with this step's detections."""
+    """Advance the tracker to time ``t`` (s) with this step's detections.
+
+    Works on element planes throughout: x, P as (4, B, K) / (4, 4, B, K) stacks, the
+    per-sensor memory as (S, B, K), (slot, column) pairs as (K, M, B), so every step is a
+    flat vector op over lanes instead of small-matrix products or short-axis reductions.
+    """
     f = cfg.fusion
     tr = state.tracks
     B, K = tr.active.shape
@@ -122,62 +279,56 @@ def tracker_step(state: TrackerState, det: DetectionBatch, ego: EgoBatch, t: flo
     dt = t - state.t if np.isfinite(state.t) else 0.0
     if not dt >= 0.0:
         raise ValueError(f"time went backwards: step at t={t} after t={state.t}")
+    X, P = kalman.as_planes(tr.x, tr.P)
     if dt > 0.0:
-        x, P = kalman.predict(tr.x, tr.P, kalman.cv_transition(dt),
-                              kalman.process_noise(dt, f.sigma_accel_mps2, f.process_noise))
-    else:
-        x, P = kalman.empty_state((B, K))
-        x[...] = tr.x
-        P[...] = tr.P
+        X, P = kalman.predict_planes(X, P, kalman.cv_transition(dt),
+                                     kalman.process_noise(dt, f.sigma_accel_mps2,
+                                                          f.process_noise))
     active = tr.active
 
-    # Only columns holding a detection in some lane take part (LIDAR frames have many).
-    cols = np.flatnonzero(det.valid.any(axis=0))
-    zc, Rc, vc = det.z[:, cols], det.R[:, cols], det.valid[:, cols]
-    sc, Dc = det.sensor_index[:, cols], det.diameter[:, cols]
-    Mc = cols.size
+    planes, vc, sc = _detection_planes(det)
+    Mc = vc.shape[0]
+    gated = _gate(X, P, active, planes, vc, f.gate_chi2)
+    assoc = _associate(gated, sc, S, K)  # (S, K, B)
+    has_kb = assoc >= 0
+    has = np.ascontiguousarray(has_kb.transpose(0, 2, 1))  # (S, B, K)
     lanes = np.arange(B)
-
-    y, Sg = kalman.innovation(x[:, :, None], P[:, :, None], zc[:, None], Rc[:, None])
-    with np.errstate(invalid="ignore", divide="ignore"):
-        d2 = kalman.mahalanobis2(y, Sg)
-        gated = (d2 <= f.gate_chi2) & active[:, :, None] & vc[:, None, :]
-    assoc = _associate(d2, gated, sc, S, K)
-    has = assoc >= 0  # (B, K, S)
-    pick = np.where(has, assoc, 0)
-    bi = lanes[:, None, None]
-    z_ks = zc[bi, pick] if Mc else np.zeros((B, K, S, 2))
-    R_ks = Rc[bi, pick] if Mc else np.broadcast_to(np.eye(2), (B, K, S, 2, 2))
-    D_ks = np.where(has, Dc[bi, pick], np.nan) if Mc else np.full((B, K, S), np.nan)
-    z_rel = z_ks - ego.pos[:, None, None, :]
-    var_ks = 0.5 * (R_ks[..., 0, 0] + R_ks[..., 1, 1])
+    flat_kb = np.where(has_kb, assoc, 0) * B + lanes  # (S, K, B) index into (Mc, B) planes
+    meas = planes.reshape(len(_PLANES), Mc * B).take(flat_kb.transpose(0, 2, 1), axis=1)
+    np.copyto(meas[6], np.nan, where=~has)  # (7, S, B, K); no size where no detection
+    z0, z1, r00, r01, r10, r11, D_ks = meas
+    pos0, pos1 = ego.pos[:, 0:1], ego.pos[:, 1:2]
+    z_rel = np.stack([z0 - pos0, z1 - pos1])  # (2, S, B, K)
+    var_ks = 0.5 * (r00 + r11)
+    mem_z, mem_var = _sensor_major(state.mem_z), _sensor_major(state.mem_var)
+    mem_t, mem_w = _sensor_major(state.mem_t), _sensor_major(state.mem_w)
 
     gain = diameter_gain(f.diameter_p, f.diameter_n)
     diam, known = tr.diameter, state.diameter_known
-    mem_w = state.mem_w.copy()
+    updated = has.any(axis=0)
     if f.fusion_mode == "weighted":
-        dt_s = t - state.mem_t
+        dt_s = t - mem_t
+        vel = ego.vel
         with np.errstate(invalid="ignore"):
             judge = has & (dt_s > 0.0)
-            v_rel = x[..., (1, 3)] - ego.vel[:, None, :]
-            w = differential_weight(z_rel - state.mem_z, v_rel[:, :, None, :],
-                                    np.where(judge, dt_s, 0.0), var_ks, state.mem_var,
-                                    f.reference_sigma_mps)
-        mem_w = np.where(judge, smooth_weight(state.mem_w, w, f.weight_smoothing), mem_w)
-        a = fusion_coefficients(mem_w, has, f.weight_tau)
-        zf, Rf, Df = fuse(z_ks, R_ks, D_ks, a)
-        updated = has.any(axis=2)
-        x, P = kalman.update(x, P, zf, np.where(updated[..., None, None], Rf, np.eye(2)),
-                             updated)
-        diam, known = filter_diameter(diam, known, np.where(updated, Df, np.nan), gain)
+            w = differential_weight_planes(z_rel[0] - mem_z[0], z_rel[1] - mem_z[1],
+                                           X[1] - vel[:, 0:1], X[3] - vel[:, 1:2],
+                                           np.where(judge, dt_s, 0.0), var_ks, mem_var,
+                                           f.reference_sigma_mps)
+        mem_w = np.where(judge, smooth_weight(mem_w, w, f.weight_smoothing), mem_w)
+        zf0, zf1, rf00, rf01, rf10, rf11, Df = _weighted_fusion(meas, mem_w, has,
+                                                                f.weight_tau)
+        X, P = kalman.update_planes(X, P, zf0, zf1, rf00, rf01, rf10, rf11, updated)
+        diam, known = filter_diameter(diam, known, Df, gain)
     else:
+        mem_w = mem_w.copy()
         for s in range(S):
-            x, P = kalman.update(x, P, z_ks[:, :, s], R_ks[:, :, s], has[:, :, s])
-            diam, known = filter_diameter(diam, known, D_ks[:, :, s], gain)
-        updated = has.any(axis=2)
-    mem_z = np.where(has[..., None], z_rel, state.mem_z)
-    mem_var = np.where(has, var_ks, state.mem_var)
-    mem_t = np.where(has, t, state.mem_t)
+            X, P = kalman.update_planes(X, P, z0[s], z1[s], r00[s], r01[s], r10[s], r11[s],
+                                        has[s])
+            diam, known = filter_diameter(diam, known, D_ks[s], gain)
+    mem_z = np.where(has, z_rel, mem_z)
+    mem_var = np.where(has, var_ks, mem_var)
+    mem_t = np.where(has, t, mem_t)
     last_update = np.where(updated, t, tr.last_update)
 
     # M-of-N over the lane's looks, then deletion.
@@ -194,31 +345,27 @@ def tracker_step(state: TrackerState, det: DetectionBatch, ego: EgoBatch, t: flo
     confirmed &= active
     track_id = np.where(active, tr.track_id, -1)
     if dropped.any():
-        gone = np.nonzero(dropped)
-        x[gone] = 0.0
-        P[gone] = np.eye(4)
+        X[:, dropped] = 0.0
+        P[:, :, dropped] = np.eye(4)[:, :, None]
 
     # New tentative tracks from detections that no existing track's gate explains.
-    assigned = np.zeros((B, Mc), bool)
-    assigned[np.broadcast_to(bi, has.shape)[has], assoc[has]] = True
-    cand = vc & ~assigned & ~gated.any(axis=1)
+    assigned = np.zeros((Mc, B), bool)
+    assigned.ravel()[flat_kb[has_kb]] = True
+    cand = vc & ~assigned
+    cand[gated.i, gated.b] = False  # inside some track's gate
     next_id = state.next_id.copy()
-    hits, looks, diam, known = hits.copy(), looks.copy(), diam.copy(), known.copy()
-    last_update = last_update.copy()
     for _ in range(K):
-        new = np.flatnonzero(cand.any(axis=1) & ~active.all(axis=1))
+        new = np.flatnonzero(cand.any(axis=0) & any_k(~active))
         if new.size == 0:
             break
-        m = np.argmax(cand[new], axis=1)
+        m = np.argmax(cand[:, new], axis=0)
         k = np.argmin(active[new], axis=1)
-        zn, Rn = zc[new, m], Rc[new, m]
-        x[new, k] = 0.0
-        x[new, k, 0], x[new, k, 2] = zn[:, 0], zn[:, 1]
-        P0 = np.zeros((new.size, 4, 4))
-        P0[:, 0, 0], P0[:, 0, 2], P0[:, 2, 0], P0[:, 2, 2] = (Rn[:, 0, 0], Rn[:, 0, 1],
-                                                              Rn[:, 1, 0], Rn[:, 1, 1])
-        P0[:, 1, 1] = P0[:, 3, 3] = f.max_obstacle_speed_mps ** 2
-        P[new, k] = P0
+        zn0, zn1, rn00, rn01, rn10, rn11, dn = planes[:, m, new]
+        X[:, new, k] = 0.0
+        X[0, new, k], X[2, new, k] = zn0, zn1
+        P[:, :, new, k] = 0.0
+        P[0, 0, new, k], P[0, 2, new, k], P[2, 0, new, k], P[2, 2, new, k] = rn00, rn01, rn10, rn11
+        P[1, 1, new, k] = P[3, 3, new, k] = f.max_obstacle_speed_mps ** 2
         active[new, k] = True
         confirmed[new, k] = f.confirm_m <= 1
         track_id[new, k] = next_id[new]
@@ -226,25 +373,28 @@ def tracker_step(state: TrackerState, det: DetectionBatch, ego: EgoBatch, t: flo
         last_update[new, k] = t
         hits[new, k] = 1
         looks[new, k] = 1
-        dn = Dc[new, m]
         known[new, k] = np.isfinite(dn)
         diam[new, k] = np.where(np.isfinite(dn), dn, f.min_diameter_m)
-        sn = sc[new, m]
-        mem_w[new, k] = np.nan
-        mem_t[new, k] = np.nan
-        mem_t[new, k, sn] = t
-        mem_z[new, k, sn] = zn - ego.pos[new]
-        mem_var[new, k, sn] = 0.5 * (Rn[:, 0, 0] + Rn[:, 1, 1])
-        cand[new, m] = False
+        sn = sc[m, new]
+        mem_w[:, new, k] = np.nan
+        mem_t[:, new, k] = np.nan
+        mem_t[sn, new, k] = t
+        mem_z[:, sn, new, k] = zn0 - pos0[new, 0], zn1 - pos1[new, 0]
+        mem_var[sn, new, k] = 0.5 * (rn00 + rn11)
+        cand[m, new] = False
         # One obstacle seen by several sensors in the same step starts one track.
-        yn = zc[new] - zn[:, None, :]
+        zc = planes[:, :, new]
         with np.errstate(invalid="ignore", divide="ignore"):
-            near = kalman.mahalanobis2(yn, Rc[new] + Rn[:, None]) <= f.gate_chi2
-        cand[new] &= ~near
+            near = kalman.mahalanobis2_planes(zc[0] - zn0, zc[1] - zn1, zc[2] + rn00,
+                                              zc[3] + rn01, zc[4] + rn10,
+                                              zc[5] + rn11) <= f.gate_chi2
+        cand[:, new] &= ~near
 
     diam = np.where(active, diam, f.min_diameter_m)
+    x, P = kalman.from_planes(X, P)
     tracks = TrackBatch(x=x, P=P, active=active, confirmed=confirmed, diameter=diam,
                         track_id=track_id, last_update=last_update)
     return replace(state, tracks=tracks, t=t, hits=hits, looks=looks,
-                   diameter_known=known & active, next_id=next_id, mem_z=mem_z,
-                   mem_var=mem_var, mem_t=mem_t, mem_w=mem_w)
+                   diameter_known=known & active, next_id=next_id,
+                   mem_z=_lane_major(mem_z), mem_var=_lane_major(mem_var),
+                   mem_t=_lane_major(mem_t), mem_w=_lane_major(mem_w))

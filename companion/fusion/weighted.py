@@ -36,10 +36,19 @@ def differential_weight(dz: np.ndarray, v_rel: np.ndarray, dt: np.ndarray,
     reference relative velocity v̂_obs − v_uav; var_now/var_prev (...) the two
     measurements' per-axis variances; sigma_ref_v the reference velocity's σ (m/s).
     """
-    e0 = dz[..., 0] - v_rel[..., 0] * dt
-    e1 = dz[..., 1] - v_rel[..., 1] * dt
+    return differential_weight_planes(dz[..., 0], dz[..., 1], v_rel[..., 0], v_rel[..., 1], dt,
+                                      var_now, var_prev, sigma_ref_v)
+
+
+def differential_weight_planes(dz0, dz1, v0, v1, dt, var_now, var_prev,
+                               sigma_ref_v: float) -> np.ndarray:
+    """``differential_weight`` with the x and y components as separate (broadcasting) planes."""
+    e0 = dz0 - v0 * dt
+    e1 = dz1 - v1 * dt
     ref = sigma_ref_v * dt
-    return np.hypot(e0, e1) / np.sqrt(var_now + var_prev + ref * ref)
+    # sqrt of the sum of squares, not np.hypot: hypot is ~10x slower per element and these
+    # differences are metres, far from overflow.
+    return np.sqrt((e0 * e0 + e1 * e1) / (var_now + var_prev + ref * ref))
 
 
 def smooth_weight(prev: np.ndarray, w: np.ndarray, beta: float) -> np.ndarray:
@@ -52,19 +61,35 @@ def fusion_coefficients(wbar: np.ndarray, present: np.ndarray, tau: float) -> np
 
     All-zero where no sensor is present.
     """
+    return np.moveaxis(sensor_coefficients(np.moveaxis(wbar, -1, 0),
+                                           np.moveaxis(present, -1, 0), tau), 0, -1)
+
+
+def sensor_coefficients(wbar: np.ndarray, present: np.ndarray, tau: float) -> np.ndarray:
+    """``fusion_coefficients`` with the sensor axis FIRST: wbar, present (S, ...).
+
+    The tracker keeps its per-sensor arrays sensor-major, so every step here is a flat vector
+    op (or a reduction over the leading axis, which numpy does as vector ops) instead of a
+    reduction over a short last axis. Ties in the selection go to the lowest sensor index.
+    """
     judged = present & np.isfinite(wbar)
-    any_judged = judged.any(axis=-1, keepdims=True)
+    any_judged = judged.any(axis=0)
     w = np.where(any_judged, np.where(judged, wbar, np.inf), np.where(present, 0.0, np.inf))
     finite = np.isfinite(w)
-    wmin = w.min(axis=-1)
-    wmax = np.where(finite, w, -np.inf).max(axis=-1)
+    wmin = w.min(axis=0)
+    wmax = np.where(finite, w, -np.inf).max(axis=0)
     with np.errstate(invalid="ignore"):
         blend = (wmax - wmin) <= tau
     inverse = np.where(finite, 1.0 / (np.where(finite, w, 0.0) + WEIGHT_EPS), 0.0)
-    best = np.argmin(w, axis=-1)
-    select = np.arange(w.shape[-1]) == best[..., None]
-    a = np.where(blend[..., None], inverse, np.where(finite, select, False).astype(float))
-    total = a.sum(axis=-1, keepdims=True)
+    # The first sensor holding the minimum (argmin's rule) is the selected one.
+    select = np.zeros(w.shape)
+    unseen = np.ones(wmin.shape, bool)
+    for s in range(w.shape[0]):
+        hit = unseen & (w[s] == wmin) & finite[s]
+        select[s] = hit
+        unseen &= ~hit
+    a = np.where(blend, inverse, select)
+    total = a.sum(axis=0)
     return np.where(total > 0.0, a / np.where(total > 0.0, total, 1.0), 0.0)
 
 
@@ -76,12 +101,25 @@ def fuse(z: np.ndarray, R: np.ndarray, diameter: np.ndarray,
     sensors are independent, so R_f = Σ a_i² R_i. The diameter is the a-weighted mean of
     the sensors that measured one (NaN if none did).
     """
-    zf = (a[..., None] * z).sum(axis=-2)
-    Rf = ((a * a)[..., None, None] * R).sum(axis=-3)
+    z0, z1, r00, r01, r10, r11, Df = fuse_planes(
+        *(np.moveaxis(p, -1, 0) for p in (z[..., 0], z[..., 1], R[..., 0, 0], R[..., 0, 1],
+                                          R[..., 1, 0], R[..., 1, 1], diameter, a)))
+    zf = np.stack([z0, z1], -1)
+    return zf, np.stack([np.stack([r00, r01], -1), np.stack([r10, r11], -1)], -2), Df
+
+
+def fuse_planes(z0, z1, r00, r01, r10, r11, diameter, a) -> tuple[np.ndarray, ...]:
+    """``fuse`` on sensor-major planes (S, ...); returns (z0, z1, R00, R01, R10, R11, D).
+
+    Sums run over the sensors in index order, as numpy's reductions do.
+    """
+    a2 = a * a
+    out = [(a * z0).sum(axis=0), (a * z1).sum(axis=0)]
+    out += [(a2 * r).sum(axis=0) for r in (r00, r01, r10, r11)]
     known = np.isfinite(diameter) & (a > 0.0)
     ad = np.where(known, a, 0.0)
-    total = ad.sum(axis=-1)
+    total = ad.sum(axis=0)
     with np.errstate(invalid="ignore", divide="ignore"):
-        Df = np.where(total > 0.0, (ad * np.where(known, diameter, 0.0)).sum(axis=-1) / total,
-                      np.nan)
-    return zf, Rf, Df
+        out.append(np.where(total > 0.0, (ad * np.where(known, diameter, 0.0)).sum(axis=0)
+                            / total, np.nan))
+    return tuple(out)

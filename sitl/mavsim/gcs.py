@@ -86,6 +86,7 @@ class MavlinkServer:
         self.channels: dict[str, Channel] = {}
         self._schedules: dict[str, StreamSchedule] = {}
         self.unhandled: dict[str, int] = {}
+        self.rejected = 0  # setpoints dropped as non-finite
         self._after_ack: list[int] = []
         self._handlers = {
             "COMMAND_LONG": self._on_command,
@@ -181,12 +182,13 @@ class MavlinkServer:
         mask = msg.type_mask ^ 0xFF  # ArduPlane inverts: set bits now mean "use"
         att = mask & 0b1000_0111
         every = att == 0b1000_0000
+        thrust = msg.thrust if mask & 0b0100_0000 else None
+        if not all(math.isfinite(v) for v in (*msg.q, msg.thrust)) or not any(msg.q):
+            self.rejected += 1  # a NaN/zero quaternion or thrust never reaches the aircraft
+            return
         q = Quaternion(list(msg.q))
         roll = q.euler[0] if (att & 0b1000_0001 or every) else None
         pitch = q.euler[1] if (att & 0b1000_0010 or every) else None
-        thrust = msg.thrust if mask & 0b0100_0000 else None
-        if any(v is not None and not math.isfinite(v) for v in (roll, pitch, thrust)):
-            return  # a NaN quaternion or thrust never reaches the aircraft
         self.vehicle.set_attitude_target(state.t_s, roll, pitch, thrust)
 
     def _on_position_target(self, ch: Channel, msg: mav.MAVLink_message,

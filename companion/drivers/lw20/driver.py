@@ -212,7 +212,11 @@ class LW20Driver:
             while True:
                 wait = self._last_good_loop_t + self.settings.silence_s - loop.time()
                 try:
-                    data = await asyncio.wait_for(link.read(), timeout=max(wait, 0.0))
+                    # asyncio.timeout, not wait_for: on 3.11 wait_for can swallow a
+                    # cancellation that races with a completed read, and the driver
+                    # would then never stop (seen as a hung probe under load).
+                    async with asyncio.timeout(max(wait, 0.0)):
+                        data = await link.read()
                 except TimeoutError:
                     log.info("LW20 %s: %.1f s without a reading, re-initialising",
                              self.settings.sensor_id, self.settings.silence_s)
@@ -309,7 +313,8 @@ class LW20Driver:
             self._replies.pop(key, None)
             await self._send(link, request)
             try:
-                await asyncio.wait_for(ev.wait(), self.settings.reply_timeout_s)
+                async with asyncio.timeout(self.settings.reply_timeout_s):
+                    await ev.wait()
             except TimeoutError:
                 continue
             finally:

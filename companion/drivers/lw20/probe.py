@@ -11,7 +11,9 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
+import logging
 import math
+import os
 import sys
 import time
 
@@ -67,7 +69,8 @@ async def _probe(args: argparse.Namespace) -> dict[str, object]:
                 next_health = now + 1.0
 
     try:
-        await asyncio.wait_for(listen(), timeout=max(end - time.monotonic(), 0.0))
+        async with asyncio.timeout(max(end - time.monotonic(), 0.0)):
+            await listen()
     except TimeoutError:
         pass
     finally:
@@ -79,13 +82,15 @@ async def _probe(args: argparse.Namespace) -> dict[str, object]:
 
 def run(args: argparse.Namespace) -> int:
     """Exit 0 if any reading arrived, 1 otherwise (nothing heard: check wiring/baud)."""
+    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     summary = asyncio.run(_probe(args))
     if args.json:
         print(json.dumps(summary))
     else:
         print(f"summary {summary}")
     if not summary["frames"]:
-        print(f"no readings from {args.port}: check TX/RX crossover, 3.3 V logic, baud "
-              f"{args.baud}", file=sys.stderr)
+        hint = ("the port does not exist" if not os.path.exists(args.port) else
+                f"check TX/RX crossover, 3.3 V logic, baud {args.baud}, --protocol")
+        print(f"no readings from {args.port}: {hint}", file=sys.stderr)
         return 1
     return 0

@@ -12,31 +12,32 @@ convention) and ``angle_offset_rad`` come from settings, see docs/lw20.md.
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
+
 import numpy as np
 
 from companion.measurement import Scan
 
 
+@dataclass
 class ScanAssembler:
     """Collects samples and returns a ``Scan`` each time a sweep completes."""
 
-    def __init__(self, sensor_id: str, sigma_range_m: float, sigma_bearing_rad: float,
-                 *, angle_sign: int = 1, angle_offset_rad: float = 0.0,
-                 max_gap_s: float = 0.5,
-                 max_samples: int = 4096) -> None:
-        if angle_sign not in (-1, 1):
-            raise ValueError(f"angle_sign must be -1 or 1, got {angle_sign!r}")
-        self.sensor_id = sensor_id
-        self.sigma_range_m = sigma_range_m
-        self.sigma_bearing_rad = sigma_bearing_rad
-        self.angle_sign = angle_sign
-        self.angle_offset_rad = angle_offset_rad
-        self.max_gap_s = max_gap_s
-        self.max_samples = max_samples
-        self._angles: list[float] = []
-        self._ranges: list[float] = []
-        self._t_last: float | None = None
-        self._direction = 0
+    sensor_id: str
+    sigma_range_m: float
+    sigma_bearing_rad: float
+    angle_sign: int = 1
+    angle_offset_rad: float = 0.0
+    max_gap_s: float = 0.5
+    max_samples: int = 4096
+    _angles: list[float] = field(default_factory=list, repr=False)
+    _ranges: list[float] = field(default_factory=list, repr=False)
+    _t_last: float | None = None
+    _direction: int = 0
+
+    def __post_init__(self) -> None:
+        if self.angle_sign not in (-1, 1):
+            raise ValueError(f"angle_sign must be -1 or 1, got {self.angle_sign!r}")
 
     def _flush(self) -> Scan | None:
         if len(self._angles) < 2 or self._t_last is None:
