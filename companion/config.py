@@ -29,6 +29,7 @@ AUTOPILOT_FLAVOURS: tuple[str, ...] = ("ardupilot", "px4")
 FUSION_MODES: tuple[str, ...] = ("weighted", "sequential")
 HEAD_ON_SIDES: tuple[str, ...] = ("right", "left")
 SWIRL_SIDES: tuple[str, ...] = ("cpa", "goal")  # docs/avoidance.md "Swirl side"
+STEERING_MODES: tuple[str, ...] = ("heading", "attitude")  # docs/companion.md "Steering"
 
 
 class ConfigError(ValueError):
@@ -155,6 +156,16 @@ class MavlinkConfig:
     source_system: int = 1
     source_component: int = 191
     guidance_rate_hz: float = 10.0
+    # The companion app's steering and hand-back (docs/companion.md).
+    steering: str = "heading"  # GUIDED_CHANGE_HEADING (43002) or SET_ATTITUDE_TARGET roll
+    hand_back_s: float = 3.0  # disengaged this long -> DO_SET_MODE AUTO
+    course_resend_deg: float = 5.0  # re-send 43002 when the course moves more than this
+    course_refresh_s: float = 2.0  # ... or this long after the last send
+    course_lead_s: float = 1.0  # a turn at the rate limit aims this far ahead
+    lateral_accel_min_mps2: float = 5.0  # floor of 43002 param3 (0 hardly turns)
+    ego_timeout_s: float = 1.0  # no position/velocity this long -> failsafe
+    sensor_timeout_s: float = 1.0  # a sensor silent this long -> failsafe
+    ack_timeout_s: float = 1.0  # a mode change not acknowledged in this time is re-sent
 
 
 @dataclass(frozen=True)
@@ -222,6 +233,14 @@ _MAVLINK: tuple[_Rule, ...] = (
     ("source_system", "source_system", 1, 255, False),
     ("source_component", "source_component", 1, 255, False),
     ("guidance_rate_hz", "guidance_rate_hz", 0.5, 100.0, False),
+    ("hand_back_s", "hand_back_s", 0.0, 120.0, False),
+    ("course_resend_deg", "course_resend_deg", 0.1, 90.0, False),
+    ("course_refresh_s", "course_refresh_s", 0.1, 60.0, False),
+    ("course_lead_s", "course_lead_s", 0.0, 10.0, False),
+    ("lateral_accel_min_mps2", "lateral_accel_min_mps2", 0.05, 50.0, False),
+    ("ego_timeout_s", "ego_timeout_s", 0.05, 10.0, False),
+    ("sensor_timeout_s", "sensor_timeout_s", 0.05, 10.0, False),
+    ("ack_timeout_s", "ack_timeout_s", 0.05, 10.0, False),
 )
 _INT_FIELDS = {
     "confirm_m", "confirm_n", "max_tracks", "diameter_n", "source_system", "source_component",
@@ -261,7 +280,8 @@ def _kwargs(prefix: str, raw: object, rules: tuple[_Rule, ...],
     known = {r[0] for r in rules} | set(extra)
     for k in data:
         if k not in known:
-            raise ConfigError(f"{prefix}.{k}", data[k], "one of the keys " + ", ".join(sorted(known)))
+            raise ConfigError(f"{prefix}.{k}", data[k],
+                              "one of the keys " + ", ".join(sorted(known)))
     kwargs: dict[str, Any] = {}
     for yaml_key, attr, lo, hi, deg in rules:
         if yaml_key in data and data[yaml_key] is not None:
@@ -318,7 +338,8 @@ def _sensor(key: str, raw: object, seen: set[str]) -> SensorConfig:
     if sid in seen:
         raise ConfigError(f"{key}.id", sid, "an id not used by another sensor")
     seen.add(sid)
-    merged = {**_SENSOR_DEFAULTS[kind], **{k: v for k, v in data.items() if k not in ("kind", "id")}}
+    given = {k: v for k, v in data.items() if k not in ("kind", "id")}
+    merged = {**_SENSOR_DEFAULTS[kind], **given}
     return SensorConfig(id=sid, kind=kind,  # type: ignore[arg-type]
                         **_kwargs(key, merged, _SENSOR, {"transport": _transport}))
 
@@ -363,6 +384,7 @@ def parse_config(doc: object) -> Config:
                           f"r_c_m ({avoidance.r_c_m:g}) < r_s_m < r_a_m ({avoidance.r_a_m:g})")
     mavlink = _section("mavlink", top.get("mavlink"), _MAVLINK, {
         "endpoint": _string, "flavour": _choice_parser(AUTOPILOT_FLAVOURS),
+        "steering": _choice_parser(STEERING_MODES),
     }, MavlinkConfig)
     return Config(airframe=airframe, sensors=sensors, fusion=fusion, avoidance=avoidance,
                   mavlink=mavlink)
@@ -403,5 +425,5 @@ def dump_config(cfg: Config) -> dict[str, Any]:
         "avoidance": {**section(cfg.avoidance, _AVOID), "head_on_side": cfg.avoidance.head_on_side,
                       "swirl_side": cfg.avoidance.swirl_side},
         "mavlink": {**section(cfg.mavlink, _MAVLINK), "endpoint": cfg.mavlink.endpoint,
-                    "flavour": cfg.mavlink.flavour},
+                    "flavour": cfg.mavlink.flavour, "steering": cfg.mavlink.steering},
     }

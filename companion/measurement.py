@@ -36,7 +36,8 @@ class Return:
 
     def __post_init__(self) -> None:
         if self.range_m is not None and not (math.isfinite(self.range_m) and self.range_m >= 0):
-            raise ValueError(f"range_m must be None or a finite distance >= 0, got {self.range_m!r}")
+            raise ValueError(
+                f"range_m must be None or a finite distance >= 0, got {self.range_m!r}")
 
 
 @dataclass(frozen=True)

@@ -88,7 +88,7 @@ def test_bad_config_names_the_key_value_and_range(doc: dict, key: str, fragment:
 def test_unparseable_yaml_names_the_file(tmp_path: Path) -> None:
     bad = tmp_path / "bad.yaml"
     bad.write_text("sensors: [kind: laser\n")
-    with pytest.raises(ConfigError, match="bad.yaml"):
+    with pytest.raises(ConfigError, match=r"bad\.yaml"):
         load_config(bad)
 
 

@@ -18,9 +18,9 @@ from functools import cached_property
 
 import numpy as np
 
-from companion.avoid.rowwise import any_k, first_k, min_k
 from companion.batch import EgoBatch, TrackBatch
 from companion.config import AvoidanceConfig, Config
+from companion.rowwise import any_k, first_k, min_k
 
 # ‖Δv‖² below this (m²/s²) counts as "no relative motion": t_cpa = 0, d_cpa = ‖Δp‖.
 REL_SPEED2_EPS = 1e-12

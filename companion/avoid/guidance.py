@@ -19,7 +19,7 @@ order (t_cpa, then d_cpa). The turn towards the course is limited to ω_max and
 for more than the airframe can turn.
 
 Performance: ~400 calls per optimiser generation at B = 1500, so the body works on
-(B,) and (B, K) component arrays, reduces over K with column loops (rowwise.py),
+(B,) and (B, K) component arrays, reduces over K with column loops (companion/rowwise.py),
 gathers with flat ``take``, and evaluates Eq. 8 only for the latched tracks (compacted
 to 1-D; most lanes have none at any step). There is no loop over lanes or tracks.
 """
@@ -42,9 +42,9 @@ from companion.avoid.fields import (
 )
 from companion.avoid.limits import coordinated_roll, limit_turn
 from companion.avoid.path import PathBatch, advance, legs, waypoint_radius
-from companion.avoid.rowwise import any_k, first_k, min_k, pick
 from companion.batch import EgoBatch, Guidance, TrackBatch
 from companion.config import AvoidanceConfig, Config
+from companion.rowwise import any_k, first_k, min_k, pick
 
 
 @dataclass(frozen=True)

@@ -47,10 +47,10 @@ def clamp_spd(r11: np.ndarray, r12: np.ndarray,
         d = 0.5 * (r11 - r22)
         h = np.sqrt(d * d + r12 * r12)  # hypot is ~5x slower and overflow is no concern here
         l1 = m - h
-        l2 = m + h
         bad = l1 < MIN_EIGENVALUE
         if not np.any(bad):
             return r11, r12, r22
+        l2 = m + h
         c1 = np.maximum(l1, MIN_EIGENVALUE)
         c2 = np.maximum(l2, MIN_EIGENVALUE)
         gap = l2 - l1
@@ -70,16 +70,20 @@ def _standard(r, c, s, var_r, var_a):
 
 
 def _unbiased(r, c, s, var_r, var_a):
-    """Mo et al. 1998 Eq. 7a-c (2-D: lambda' = lambda**4 = exp(-2 var_a))."""
+    """Mo et al. 1998 Eq. 7a-c (2-D: lambda' = lambda**4 = exp(-2 var_a)).
+
+    R11 = k c² + h (1 + λ' cos 2α), R12 = k c s + h λ' sin 2α, R22 = k s² + h (1 − λ' cos 2α)
+    with k = (λ⁻² − 2) r² and h = (r² + σ_r²)/2, written with shared terms (fewer passes).
+    """
     lam2_inv = np.exp(var_a)  # lambda**-2
     lam_p = np.exp(-2.0 * var_a)
     r2 = r * r
-    c2 = c * c - s * s
-    s2 = 2.0 * s * c
+    cc, ss, cs = c * c, s * s, c * s
     half = 0.5 * (r2 + var_r)
     k = (lam2_inv - 2.0) * r2
-    return (k * c * c + half * (1.0 + lam_p * c2), k * c * s + half * lam_p * s2,
-            k * s * s + half * (1.0 - lam_p * c2))
+    hl = half * lam_p
+    d = hl * (cc - ss)
+    return (k * cc + half + d, (k + 2.0 * hl) * cs, k * ss + half - d)
 
 
 def _debiased(r, c, s, var_r, var_a):

@@ -102,7 +102,7 @@ def _frame_planes(frame: SensorFrameBatch, yaw: np.ndarray, cfg: Config) -> tupl
         return (*planes, c.diameter.T, c.valid.T)
     r = np.ascontiguousarray(ranges.T)
     bearings = np.asarray(frame.bearings, dtype=float)
-    world = (bearings[:, None] if bearings.ndim == 1 else bearings.T) + yaw
+    world = (bearings[:, None] if bearings.ndim == 1 else np.ascontiguousarray(bearings.T)) + yaw
     with np.errstate(invalid="ignore"):
         valid = np.isfinite(r) & (r > 0.0)
     if frame.kind == "radar":

@@ -178,18 +178,16 @@ def joseph_planes(X: np.ndarray, P: np.ndarray, z0, z1, r00, r01, r10, r11,
     Po = np.empty((4, *Xo.shape))
     for i in range(4):
         Xo[i] = X[i] + k0[i] * y0 + k1[i] * y1
-    # Joseph: P = A P Aᵀ + K R Kᵀ with A = I − K H.
-    # G = A P: G[i, j] = P[i, j] − K0[i] P[0, j] − K1[i] P[2, j].
-    # (A P Aᵀ)[i, j] = G[i, j] − G[i, 0] K0[j] − G[i, 2] K1[j];
-    # (K R Kᵀ)[i, j] = KR0[i] K0[j] + KR1[i] K1[j].
-    for i in range(4):
-        g = {j: p(i, j) - k0[i] * p(0, j) - k1[i] * p(2, j) for j in {0, 2, *range(i, 4)}}
-        a0 = (k0[i] * r00 + k1[i] * r10) - g[0]
-        a1 = (k0[i] * r01 + k1[i] * r11) - g[2]
-        for j in range(i, 4):
-            Po[i, j] = g[j] + a0 * k0[j] + a1 * k1[j]
-            if j != i:
-                Po[j, i] = Po[i, j]
+    # Joseph: P = A P Aᵀ + K R Kᵀ with A = I − K H, expanded with C = P Hᵀ:
+    # P = P − K Cᵀ − C Kᵀ + K S Kᵀ = P − K Cᵀ + a Kᵀ with a = K S − C (4x2). a vanishes
+    # for the optimal gain in exact arithmetic; keeping it is what makes this Joseph.
+    a0 = [k0[i] * s00 + k1[i] * s10 - p(i, 0) for i in range(4)]
+    a1 = [k0[i] * s01 + k1[i] * s11 - p(i, 2) for i in range(4)]
+    for i, j in UPPER:
+        Po[i, j] = (p(i, j) - k0[i] * p(0, j) - k1[i] * p(2, j)
+                    + a0[i] * k0[j] + a1[i] * k1[j])
+        if j != i:
+            Po[j, i] = Po[i, j]
     return Xo, Po
 
 
@@ -230,9 +228,23 @@ def update_planes(X: np.ndarray, P: np.ndarray, z0, z1, r00, r01, r10, r11,
                   mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Masked Joseph update on plane stacks; where ``mask`` is False X, P are kept exactly.
 
-    Every entry is computed (cheaper than gathering the masked entries when most of them
-    are updated, the tracker's case) with a zero gain where the mask is False. z, R there
-    only need to be finite.
+    z, R planes have the mask's shape and only need to be finite where it is False. When
+    most entries are updated (the tracker's usual case) every entry is computed with a zero
+    gain where the mask is False; when few are, only those are gathered and computed.
     """
+    idx = np.flatnonzero(mask)
     with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
-        return joseph_planes(X, P, z0, z1, r00, r01, r10, r11, mask)
+        if 2 * idx.size > mask.size:
+            return joseph_planes(X, P, z0, z1, r00, r01, r10, r11, mask)
+        Xo, Po = np.array(X), np.array(P)
+        if idx.size:
+            def sub(a):
+                return np.ravel(a).take(idx)
+
+            Xj, Pj = joseph_planes(
+                np.stack([sub(X[i]) for i in range(4)]),
+                np.stack([np.stack([sub(P[i, j]) for j in range(4)]) for i in range(4)]),
+                *(sub(v) for v in (z0, z1, r00, r01, r10, r11)))
+            Xo.reshape(4, -1)[:, idx] = Xj
+            Po.reshape(16, -1)[:, idx] = Pj.reshape(16, -1)
+    return Xo, Po

@@ -21,7 +21,6 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from companion.avoid.rowwise import any_k
 from companion.batch import EgoBatch, TrackBatch
 from companion.config import Config
 from companion.fusion import kalman
@@ -33,6 +32,7 @@ from companion.fusion.weighted import (
     sensor_coefficients,
     smooth_weight,
 )
+from companion.rowwise import any_k
 
 
 @dataclass(frozen=True)
@@ -122,7 +122,7 @@ class _Gated:
     d2: np.ndarray
 
 
-def _gate(X: np.ndarray, P: np.ndarray, active: np.ndarray, planes: np.ndarray,
+def _gate(X: np.ndarray, P: np.ndarray, active: np.ndarray, planes: list[np.ndarray],
           valid: np.ndarray, chi2: float) -> _Gated:
     """Every (active slot, valid column, lane) pair with Mahalanobis d² ≤ χ².
 
@@ -139,16 +139,18 @@ def _gate(X: np.ndarray, P: np.ndarray, active: np.ndarray, planes: np.ndarray,
     def slot(a):  # (B, K) plane -> contiguous (K, 1, B): strided broadcasts are ~3x slower
         return np.ascontiguousarray(a.T)[:, None, :]
 
-    near = None
-    for x, p, z, r in ((X[0], P[0, 0], z0, r00), (X[2], P[2, 2], z1, r11)):
-        y = z - slot(x)
-        y *= y
-        y -= np.where(valid, margin * r, -np.inf)
-        inside = y <= slot(np.where(active, margin * p, -np.inf))
-        near = inside if near is None else near & inside
+    y = np.empty((K, *valid.shape))  # one (K, M, B) scratch for both axes
+    near = np.empty(y.shape, bool)
+    inside = np.empty(y.shape, bool)
+    for axis, (x, p, z, r) in enumerate(((X[0], P[0, 0], z0, r00), (X[2], P[2, 2], z1, r11))):
+        np.subtract(z, slot(x), out=y)
+        np.multiply(y, y, out=y)
+        np.subtract(y, np.where(valid, margin * r, -np.inf), out=y)
+        np.less_equal(y, slot(np.where(active, margin * p, -np.inf)), out=inside if axis else near)
+    near &= inside
     # 1-D flatnonzero + divmod: np.nonzero on a 3-D mask is several times slower.
     kM, b = np.divmod(np.flatnonzero(near), B)
-    k, i = np.divmod(kM, planes.shape[1])
+    k, i = np.divmod(kM, valid.shape[0])
     bk, ib = b * K + k, i * B + b
 
     def at_slot(a):
@@ -186,21 +188,18 @@ def _associate(g: _Gated, sensor: np.ndarray, n_sensors: int, K: int) -> np.ndar
     clash = np.zeros(n_sensors * B, bool)
     clash[lane_of[contested]] = True
     easy = ~clash[lane_of]
-    assoc[s[easy], k[easy], b[easy]] = i[easy]
-    for sn in range(n_sensors):
-        hard = np.flatnonzero(clash[sn * B:(sn + 1) * B])
-        if hard.size == 0:
-            continue
-        mine = np.flatnonzero(~easy & (s == sn))
-        where_hard = np.full(B, -1, np.int64)
-        where_hard[hard] = np.arange(hard.size)
-        cols_s = np.flatnonzero((sensor[:, hard] == sn).any(axis=1))
-        where_col = np.full(M, -1, np.int64)
-        where_col[cols_s] = np.arange(cols_s.size)
-        cost = np.full((hard.size, K, cols_s.size), np.inf)
-        cost[where_hard[b[mine]], k[mine], where_col[i[mine]]] = d2[mine]
-        local = _greedy_rounds(cost).T
-        assoc[sn][:, hard] = np.where(local >= 0, cols_s[local], -1)
+    assoc.ravel()[rows[easy]] = i[easy]  # rows is the flat (s, k, b) index
+    hard = np.flatnonzero(clash)
+    if hard.size:
+        # One small dense problem per contested (sensor, lane), columns in the global
+        # order (other sensors' columns stay inf there, which leaves the ties unchanged).
+        problem = np.full(n_sensors * B, -1, np.int64)
+        problem[hard] = np.arange(hard.size)
+        tough = ~easy
+        cost = np.full((hard.size, K, M), np.inf)
+        cost[problem[lane_of[tough]], k[tough], i[tough]] = d2[tough]
+        hs, hb = np.divmod(hard, B)
+        assoc[hs[:, None], np.arange(K), hb[:, None]] = _greedy_rounds(cost)
     return assoc
 
 
@@ -214,48 +213,66 @@ _FILLER = (0.0, 0.0, 1.0, 0.0, 0.0, 1.0, np.nan)
 
 
 def _detection_planes(det: DetectionBatch):
-    """(7, Mc, B) planes of z, R, diameter plus valid, sensor (Mc, B), for the Mc columns
+    """The 7 (Mc, B) planes of z, R, diameter plus valid, sensor (Mc, B), for the Mc columns
     that hold a detection in some lane (LIDAR frames have many empty ones).
 
     Column-major with the lanes last, so slices and reductions over slots and columns are
-    flat vector ops; plane-major input (``frames_to_detections``) is copied as whole blocks.
+    flat vector ops; for plane-major input (``frames_to_detections``) these are views.
     """
     valid, sensor = det.valid.T, det.sensor_index.T
     cols = np.flatnonzero(valid.any(axis=1))
     B = valid.shape[1]
     if cols.size == 0:  # one filler column keeps the shapes uniform; nothing is valid
-        planes = np.array(_FILLER)[:, None, None] * np.ones((1, 1, B))
+        planes = [np.full((1, B), v) for v in _FILLER]
         return planes, np.zeros((1, B), bool), np.full((1, B), -1, np.int64)
-    planes = np.stack([det.z[..., 0].T, det.z[..., 1].T, det.R[..., 0, 0].T, det.R[..., 0, 1].T,
-                       det.R[..., 1, 0].T, det.R[..., 1, 1].T, det.diameter.T])
+    planes = [det.z[..., 0].T, det.z[..., 1].T, det.R[..., 0, 0].T, det.R[..., 0, 1].T,
+              det.R[..., 1, 0].T, det.R[..., 1, 1].T, det.diameter.T]
     if cols.size < valid.shape[0]:
-        planes, valid, sensor = planes[:, cols], valid[cols], sensor[cols]
-    return planes, valid, sensor
+        planes, valid, sensor = [p[cols] for p in planes], valid[cols], sensor[cols]
+    return [np.ascontiguousarray(p) for p in planes], valid, sensor
 
 
-def _weighted_fusion(meas: np.ndarray, wbar: np.ndarray, has: np.ndarray,
+def _scatter(values: np.ndarray, bk: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """(7, B, K) planes holding ``values`` (7, m) at flat slots ``bk``, finite filler
+    (z = 0, R = I, no size) elsewhere."""
+    out = np.empty((len(_PLANES), shape[0] * shape[1]))
+    out[...] = np.array(_FILLER)[:, None]
+    out[:, bk] = values
+    return out.reshape(len(_PLANES), *shape)
+
+
+def _weighted_fusion(planes: list[np.ndarray], src: np.ndarray, meas: np.ndarray,
+                     e_s: np.ndarray, e_bk: np.ndarray, count: np.ndarray, wbar: np.ndarray,
                      tau: float) -> np.ndarray:
-    """Fused (z0, z1, R00, R01, R10, R11, D) (7, B, K) of the sensors' measurements
-    ``meas`` (7, S, B, K) by the weighted filter (weighted.py).
+    """Fused (z0, z1, R00, R01, R10, R11, D) (7, B, K) of the associated measurements
+    ``meas`` (7, entries) of sensor ``e_s`` at flat slot ``e_bk`` (taken from ``planes`` at
+    ``src``), by the weighted filter (weighted.py) with smoothed weights ``wbar`` (S, B, K);
+    ``count`` (B·K) entries per slot. Slots without an entry get finite filler, no size.
 
     A track seen by one sensor gets coefficient 1 for it, and the fused values are that
     sensor's values exactly (1·z + 0·z' = z), so they are taken directly; the weights are
     only evaluated for the few tracks that several sensors saw this step.
     """
-    S, B, K = has.shape
-    n = B * K
-    first = np.zeros((B, K), np.int64)
-    count = has[0].astype(np.int64)
-    for s in range(S - 1, 0, -1):
-        np.copyto(first, s, where=has[s])
-        count += has[s]
-    np.copyto(first, 0, where=has[0])
-    flat = meas.reshape(len(_PLANES), S * n)
-    fused = flat.take(first.ravel() * n + np.arange(n), axis=1)
-    many = np.flatnonzero(count.ravel() > 1)
+    S, B, K = wbar.shape
+    single = count[e_bk] == 1
+    pick = np.zeros(B * K, np.int64)  # column 0 (finite) where no single entry
+    pick[e_bk[single]] = src[single]
+    fused = np.empty((len(_PLANES), B * K))
+    for p, out in zip(planes, fused, strict=True):
+        p.ravel().take(pick, out=out)
+    np.copyto(fused[6], np.nan, where=count == 0)
+    many = np.flatnonzero(count > 1)
     if many.size:
-        sub = meas.reshape(len(_PLANES), S, n)[:, :, many]
-        a = sensor_coefficients(wbar.reshape(S, n)[:, many], has.reshape(S, n)[:, many], tau)
+        where = np.full(B * K, -1, np.int64)
+        where[many] = np.arange(many.size)
+        group = ~single
+        col = where[e_bk[group]]
+        sub = np.empty((len(_PLANES), S, many.size))
+        sub[...] = np.array(_FILLER)[:, None, None]
+        sub[:, e_s[group], col] = meas[:, group]
+        present = np.zeros((S, many.size), bool)
+        present[e_s[group], col] = True
+        a = sensor_coefficients(wbar.reshape(S, B * K)[:, many], present, tau)
         fused[:, many] = fuse_planes(*sub, a)
     return fused.reshape(len(_PLANES), B, K)
 
@@ -264,9 +281,11 @@ def tracker_step(state: TrackerState, det: DetectionBatch, ego: EgoBatch, t: flo
                  cfg: Config) -> TrackerState:
     """Advance the tracker to time ``t`` (s) with this step's detections.
 
-    Works on element planes throughout: x, P as (4, B, K) / (4, 4, B, K) stacks, the
-    per-sensor memory as (S, B, K), (slot, column) pairs as (K, M, B), so every step is a
-    flat vector op over lanes instead of small-matrix products or short-axis reductions.
+    Works on element planes throughout (x, P as (4, B, K) / (4, 4, B, K) stacks, the
+    per-sensor memory as (S, B, K)), so every step is a flat vector op over lanes instead
+    of small-matrix products or short-axis reductions. What is sparse (the gated pairs,
+    the associated (sensor, slot) entries) is handled as flat lists. Each shortcut is held
+    to the plain rule by tests/test_fusion_fastpaths.py.
     """
     f = cfg.fusion
     tr = state.tracks
@@ -292,43 +311,56 @@ def tracker_step(state: TrackerState, det: DetectionBatch, ego: EgoBatch, t: flo
     assoc = _associate(gated, sc, S, K)  # (S, K, B)
     has_kb = assoc >= 0
     has = np.ascontiguousarray(has_kb.transpose(0, 2, 1))  # (S, B, K)
-    lanes = np.arange(B)
-    flat_kb = np.where(has_kb, assoc, 0) * B + lanes  # (S, K, B) index into (Mc, B) planes
-    meas = planes.reshape(len(_PLANES), Mc * B).take(flat_kb.transpose(0, 2, 1), axis=1)
-    np.copyto(meas[6], np.nan, where=~has)  # (7, S, B, K); no size where no detection
-    z0, z1, r00, r01, r10, r11, D_ks = meas
-    pos0, pos1 = ego.pos[:, 0:1], ego.pos[:, 1:2]
-    z_rel = np.stack([z0 - pos0, z1 - pos1])  # (2, S, B, K)
-    var_ks = 0.5 * (r00 + r11)
+    n = B * K
+    # The associated (sensor, lane, slot) entries as flat lists: few (about one per track),
+    # so the per-sensor memory and the weights are worked on these, not on (S, B, K).
+    e = np.flatnonzero(has)
+    e_s, e_bk = np.divmod(e, n)
+    e_b = e_bk // K
+    src = assoc[e_s, e_bk - e_b * K, e_b] * B + e_b
+    meas = np.empty((len(_PLANES), e.size))
+    for p, out in zip(planes, meas, strict=True):
+        p.ravel().take(src, out=out)
+    z_rel = np.stack([meas[0] - ego.pos[e_b, 0], meas[1] - ego.pos[e_b, 1]])
+    var_e = 0.5 * (meas[2] + meas[5])
     mem_z, mem_var = _sensor_major(state.mem_z), _sensor_major(state.mem_var)
     mem_t, mem_w = _sensor_major(state.mem_t), _sensor_major(state.mem_w)
+    count = np.bincount(e_bk, minlength=n)
+    updated = (count > 0).reshape(B, K)
 
     gain = diameter_gain(f.diameter_p, f.diameter_n)
     diam, known = tr.diameter, state.diameter_known
-    updated = has.any(axis=0)
+    mem_w = np.array(mem_w)  # sensor-major copy, updated in place below
     if f.fusion_mode == "weighted":
-        dt_s = t - mem_t
-        vel = ego.vel
         with np.errstate(invalid="ignore"):
-            judge = has & (dt_s > 0.0)
-            w = differential_weight_planes(z_rel[0] - mem_z[0], z_rel[1] - mem_z[1],
-                                           X[1] - vel[:, 0:1], X[3] - vel[:, 1:2],
-                                           np.where(judge, dt_s, 0.0), var_ks, mem_var,
-                                           f.reference_sigma_mps)
-        mem_w = np.where(judge, smooth_weight(mem_w, w, f.weight_smoothing), mem_w)
-        zf0, zf1, rf00, rf01, rf10, rf11, Df = _weighted_fusion(meas, mem_w, has,
-                                                                f.weight_tau)
+            dt_e = t - mem_t.ravel().take(e)
+            j = np.flatnonzero(dt_e > 0.0)  # entries this sensor has seen before
+        je, jbk, jb = e[j], e_bk[j], e_b[j]
+        vel = ego.vel
+        old_z = mem_z.reshape(2, S * n)
+        w = differential_weight_planes(z_rel[0, j] - old_z[0].take(je),
+                                       z_rel[1, j] - old_z[1].take(je),
+                                       X[1].ravel().take(jbk) - vel[jb, 0],
+                                       X[3].ravel().take(jbk) - vel[jb, 1], dt_e[j], var_e[j],
+                                       mem_var.ravel().take(je), f.reference_sigma_mps)
+        flat_w = mem_w.reshape(S * n)
+        flat_w[je] = smooth_weight(flat_w[je], w, f.weight_smoothing)
+        zf0, zf1, rf00, rf01, rf10, rf11, Df = _weighted_fusion(planes, src, meas, e_s, e_bk,
+                                                                count, mem_w, f.weight_tau)
         X, P = kalman.update_planes(X, P, zf0, zf1, rf00, rf01, rf10, rf11, updated)
         diam, known = filter_diameter(diam, known, Df, gain)
     else:
-        mem_w = mem_w.copy()
         for s in range(S):
-            X, P = kalman.update_planes(X, P, z0[s], z1[s], r00[s], r01[s], r10[s], r11[s],
-                                        has[s])
-            diam, known = filter_diameter(diam, known, D_ks[s], gain)
-    mem_z = np.where(has, z_rel, mem_z)
-    mem_var = np.where(has, var_ks, mem_var)
-    mem_t = np.where(has, t, mem_t)
+            mine = e_s == s
+            z0, z1, r00, r01, r10, r11, D_s = _scatter(meas[:, mine], e_bk[mine], (B, K))
+            X, P = kalman.update_planes(X, P, z0, z1, r00, r01, r10, r11, has[s])
+            diam, known = filter_diameter(diam, known, D_s, gain)
+    mem_z = np.array(mem_z)
+    mem_z.reshape(2, S * n)[:, e] = z_rel
+    mem_var = np.array(mem_var)
+    mem_var.reshape(S * n)[e] = var_e
+    mem_t = np.array(mem_t)
+    mem_t.reshape(S * n)[e] = t
     last_update = np.where(updated, t, tr.last_update)
 
     # M-of-N over the lane's looks, then deletion.
@@ -350,7 +382,7 @@ def tracker_step(state: TrackerState, det: DetectionBatch, ego: EgoBatch, t: flo
 
     # New tentative tracks from detections that no existing track's gate explains.
     assigned = np.zeros((Mc, B), bool)
-    assigned.ravel()[flat_kb[has_kb]] = True
+    assigned.ravel()[src] = True
     cand = vc & ~assigned
     cand[gated.i, gated.b] = False  # inside some track's gate
     next_id = state.next_id.copy()
@@ -360,7 +392,7 @@ def tracker_step(state: TrackerState, det: DetectionBatch, ego: EgoBatch, t: flo
             break
         m = np.argmax(cand[:, new], axis=0)
         k = np.argmin(active[new], axis=1)
-        zn0, zn1, rn00, rn01, rn10, rn11, dn = planes[:, m, new]
+        zn0, zn1, rn00, rn01, rn10, rn11, dn = (p[m, new] for p in planes)
         X[:, new, k] = 0.0
         X[0, new, k], X[2, new, k] = zn0, zn1
         P[:, :, new, k] = 0.0
@@ -379,11 +411,11 @@ def tracker_step(state: TrackerState, det: DetectionBatch, ego: EgoBatch, t: flo
         mem_w[:, new, k] = np.nan
         mem_t[:, new, k] = np.nan
         mem_t[sn, new, k] = t
-        mem_z[:, sn, new, k] = zn0 - pos0[new, 0], zn1 - pos1[new, 0]
+        mem_z[:, sn, new, k] = zn0 - ego.pos[new, 0], zn1 - ego.pos[new, 1]
         mem_var[sn, new, k] = 0.5 * (rn00 + rn11)
         cand[m, new] = False
         # One obstacle seen by several sensors in the same step starts one track.
-        zc = planes[:, :, new]
+        zc = [p[:, new] for p in planes]
         with np.errstate(invalid="ignore", divide="ignore"):
             near = kalman.mahalanobis2_planes(zc[0] - zn0, zc[1] - zn1, zc[2] + rn00,
                                               zc[3] + rn01, zc[4] + rn10,

@@ -1,9 +1,11 @@
 """Row-wise reductions over the small track-slot axis K of (B, K) arrays.
 
 numpy's reductions over a short last axis pay a per-row overhead (an ``any`` or ``min``
-over (1500, 4) costs ~30 µs, a loop over the K columns ~5 µs). The guidance hot path
-runs ~400 times per optimiser generation, so it uses these instead. Each lane is reduced
-in slot order whatever B is, which keeps lane k of a batch equal to lane k alone.
+over (1500, 4) costs ~30 µs, a loop over the K columns ~5 µs). The fusion and guidance
+hot paths run ~400 times per optimiser generation, so they use these instead. The module
+sits beside both packages so that fusion never imports avoid (the flow is one way). Each
+lane is reduced in slot order whatever B is, which keeps lane k of a batch equal to lane
+k alone.
 """
 
 from __future__ import annotations
