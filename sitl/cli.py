@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import sys
 
 from sitl import fastsim_cli
 from sitl.mavsim import cli as mavsim_cli
@@ -19,7 +18,4 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    if hasattr(args, "func"):
-        return args.func(args)
-    print(f"unknown command {args.command!r}", file=sys.stderr)
-    return 2
+    return int(args.func(args))  # every subcommand sets func; argparse rejects the rest

@@ -8,7 +8,8 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from sitl.flight.aircraft import Aircraft, Controls, LocalFrame, TrimError, wrap_2pi
+from companion.link.frames import LocalFrame
+from sitl.flight.aircraft import Aircraft, Controls, TrimError, wrap_2pi
 from sitl.flight.sim import FlightSim
 
 
@@ -96,7 +97,7 @@ def test_nose_down_dive_is_detected_as_a_crash(aircraft: Aircraft) -> None:
        st.floats(-3000.0, 3000.0))
 def test_local_frame_round_trips(lat0: float, lon0: float, n: float, e: float) -> None:
     f = LocalFrame(lat0, lon0)
-    lat, lon = f.to_latlon(n, e)
+    lat, lon = f.ne_to_latlon(n, e)
     n2, e2 = f.to_ne(lat, lon)
     assert n2 == pytest.approx(n, abs=1e-6)
     assert e2 == pytest.approx(e, abs=1e-6)

@@ -123,7 +123,7 @@ def test_attitude_target_pitch_only_with_pitch_selected_and_ignored_outside_guid
 def test_reposition_switches_to_guided_flies_there_and_loiters():
     sitl, gcs = make()
     home = sitl.vehicle.home
-    lat, lon = sitl.vehicle.frame.to_latlon(500.0, 300.0)
+    lat, lon = sitl.vehicle.frame.ne_to_latlon(500.0, 300.0)
     assert command_int(sitl, gcs, REPOSITION, -1, 0, 0, 0, deg_e7(lat), deg_e7(lon), 120.0) == (
         mav.MAV_RESULT_FAILED)  # no change-mode flag and not in GUIDED
     assert command_int(sitl, gcs, REPOSITION, -1, 1, 50.0, 0, deg_e7(lat), deg_e7(lon),
@@ -141,7 +141,7 @@ def test_reposition_switches_to_guided_flies_there_and_loiters():
 
 def test_reposition_as_command_long_is_unsupported_and_bad_target_denied():
     sitl, gcs = make()
-    lat, lon = sitl.vehicle.frame.to_latlon(500.0, 300.0)
+    lat, lon = sitl.vehicle.frame.ne_to_latlon(500.0, 300.0)
     assert command_long(sitl, gcs, REPOSITION, -1, 1, 0, 0, lat, lon, 120.0) == (
         mav.MAV_RESULT_UNSUPPORTED)
     assert command_int(sitl, gcs, REPOSITION, -1, 1, 0, 0, 0, 0, 120.0) == (
@@ -156,7 +156,7 @@ def test_position_target_changes_only_altitude():
     set_mode(sitl, gcs, GUIDED)
     command_int(sitl, gcs, HEADING, 0, 90.0, 10.0)
     sitl.advance(30.0)
-    far_lat, far_lon = sitl.vehicle.frame.to_latlon(-3000.0, -3000.0)
+    far_lat, far_lon = sitl.vehicle.frame.ne_to_latlon(-3000.0, -3000.0)
     alt0 = sitl.state.alt_m
     # Z ignored: nothing changes at all
     gcs.mav.set_position_target_global_int_send(
@@ -174,12 +174,12 @@ def test_position_target_changes_only_altitude():
 
 
 def _square_mission(sitl_home=(38.7369, -9.1395)) -> tuple[MissionItem, ...]:
-    from sitl.flight.aircraft import LocalFrame
+    from companion.link.frames import LocalFrame
 
     frame = LocalFrame(*sitl_home)
     items = [home_item(*sitl_home, 0.0)]
     for n, e in ((600.0, 0.0), (600.0, 600.0), (0.0, 600.0)):
-        lat, lon = frame.to_latlon(n, e)
+        lat, lon = frame.ne_to_latlon(n, e)
         items.append(MissionItem(command=mav.MAV_CMD_NAV_WAYPOINT, x=deg_e7(lat), y=deg_e7(lon),
                                  z=100.0))
     return tuple(items)

@@ -22,12 +22,12 @@ from pathlib import Path
 
 import jsbsim
 
+from companion.link.frames import LocalFrame
+
 FT = 0.3048  # m per ft
 MODEL_ROOT = Path(__file__).resolve().parent.parent / "models"
 MODEL_NAME = "smalluav"
 
-_WGS84_A = 6378137.0
-_WGS84_E2 = 6.69437999014e-3
 _TWO_PI = 2.0 * math.pi
 
 # Below this height above the terrain the airframe is taken as crashed: the model has no
@@ -85,31 +85,6 @@ class AircraftState:
 
     def as_dict(self) -> dict[str, float]:
         return {f.name: getattr(self, f.name) for f in fields(self)}
-
-
-class LocalFrame:
-    """Flat-earth north/east metres about an origin, with WGS-84 radii at the origin.
-
-    Accurate to about 0.1 m over a few km, which is the SITL's whole world. The radii are
-    computed once because ``to_ne`` runs on every state read.
-    """
-
-    def __init__(self, lat0_deg: float, lon0_deg: float) -> None:
-        self.lat0_deg = lat0_deg
-        self.lon0_deg = lon0_deg
-        s = math.sin(math.radians(lat0_deg))
-        w = 1.0 - _WGS84_E2 * s * s
-        r_n = _WGS84_A / math.sqrt(w)
-        self._m_per_deg_n = math.radians(r_n * (1.0 - _WGS84_E2) / w)
-        self._m_per_deg_e = math.radians(r_n * math.cos(math.radians(lat0_deg)))
-
-    def to_ne(self, lat_deg: float, lon_deg: float) -> tuple[float, float]:
-        return ((lat_deg - self.lat0_deg) * self._m_per_deg_n,
-                (lon_deg - self.lon0_deg) * self._m_per_deg_e)
-
-    def to_latlon(self, north_m: float, east_m: float) -> tuple[float, float]:
-        return (self.lat0_deg + north_m / self._m_per_deg_n,
-                self.lon0_deg + east_m / self._m_per_deg_e)
 
 
 def wrap_2pi(a: float) -> float:
@@ -220,7 +195,7 @@ class Aircraft:
         if alt_m - self.terrain_alt_m < 5.0:
             raise ValueError(f"reset altitude {alt_m} m is less than 5 m above the terrain")
         f = self.fdm
-        lat, lon = self.frame.to_latlon(north_m, east_m)
+        lat, lon = self.frame.ne_to_latlon(north_m, east_m)
         f["atmosphere/turb-type"] = 0
         f["atmosphere/wind-north-fps"] = 0.0
         f["atmosphere/wind-east-fps"] = 0.0

@@ -23,7 +23,8 @@ from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from sitl.flight.aircraft import AircraftState, LocalFrame
+from companion.link.frames import LocalFrame
+from sitl.flight.aircraft import AircraftState
 from sitl.flight.autopilot import bank_limit_for_lateral_accel
 from sitl.mavsim.missions import MissionItem, home_item
 

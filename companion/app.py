@@ -1,0 +1,257 @@
+"""The asyncio companion app: MAVLink link, drivers, the guidance loop, health, shutdown.
+
+The imperative shell around ``CompanionCore`` (companion/core.py), which holds every
+decision; this module only owns time, I/O and scheduling:
+
+- MAVLink: a pymavlink connection (``mavlink.endpoint``). pymavlink has no asyncio, so a
+  reader thread blocks in ``recv_match`` and hands each message, stamped with the
+  monotonic clock on arrival, to the loop (mavlink.md §3). Only the loop thread writes.
+  Every outgoing message is checked for non-finite fields once more before it is encoded
+  (``commands.all_finite``); one that fails is counted and dropped.
+- Drivers, from each sensor's ``transport``: LW20/C on ``serial`` (laser, or lidar = the
+  LW20 on its servo); radars on ``can`` by ``transport.protocol``: ``usharp`` (one hub
+  driver per sensor) or ``t79`` (one driver per bus for every T-79 on it). A driver that
+  fails (port absent, bus down) is logged and restarted after ``DRIVER_RETRY_S``; until
+  it delivers, the core's stale-sensor failsafe keeps the companion from engaging.
+- The guidance loop at ``guidance_rate_hz`` on the loop's monotonic clock (no drift: the
+  next tick is scheduled from the previous one, and skipped ticks are counted).
+- Health: ``CompanionCore.health`` logged as one JSON line every ``HEALTH_PERIOD_S``.
+
+``companion run --config FILE`` runs it until SIGINT/SIGTERM.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import json
+import logging
+import signal
+import threading
+import time
+from collections.abc import AsyncIterator, Callable
+from typing import Any
+
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
+from companion.config import Config, ConfigError, SensorConfig, load_config
+from companion.core import CompanionCore, check_supported
+from companion.link.commands import all_finite
+from companion.measurement import Return, Scan
+from companion.sensor_inbox import UnknownSensorError
+
+log = logging.getLogger("companion")
+
+DRIVER_RETRY_S = 1.0
+HEALTH_PERIOD_S = 5.0
+READ_TIMEOUT_S = 0.2
+
+
+class MavlinkLink:
+    """A pymavlink connection with a reader thread feeding an asyncio queue."""
+
+    def __init__(self, endpoint: str, source_system: int, source_component: int) -> None:
+        self.conn = mavutil.mavlink_connection(
+            endpoint, source_system=source_system, source_component=source_component,
+            dialect="ardupilotmega", autoreconnect=True)
+        self.bad_frames = 0
+        self.blocked = 0  # outgoing messages with a non-finite field (never sent)
+        self.sent = 0
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    def start(self, loop: asyncio.AbstractEventLoop,
+              deliver: Callable[[mav.MAVLink_message, float], None]) -> None:
+        def read() -> None:
+            while not self._stop.is_set():
+                try:
+                    msg = self.conn.recv_match(blocking=True, timeout=READ_TIMEOUT_S)
+                except OSError as exc:  # a serial port unplugged, a socket error
+                    log.warning("MAVLink read failed: %s", exc)
+                    time.sleep(READ_TIMEOUT_S)
+                    continue
+                if msg is None:
+                    continue
+                if msg.get_type() == "BAD_DATA":
+                    self.bad_frames += 1
+                    continue
+                loop.call_soon_threadsafe(deliver, msg, time.monotonic())
+
+        self._thread = threading.Thread(target=read, name="mavlink-reader", daemon=True)
+        self._thread.start()
+
+    def send(self, msg: mav.MAVLink_message) -> None:
+        if not all_finite(msg):
+            self.blocked += 1
+            log.error("refused to send %s with a non-finite field", msg.get_type())
+            return
+        try:
+            self.conn.mav.send(msg)
+            self.sent += 1
+        except OSError as exc:
+            log.warning("MAVLink send failed: %s", exc)
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+        self.conn.close()
+
+
+# ---------------------------------------------------------------------------- drivers
+
+MeasurementStream = Callable[[], AsyncIterator[Return | Scan]]
+
+
+def _lw20(sensor: SensorConfig) -> MeasurementStream:
+    from companion.drivers.lw20.driver import LW20Driver, LW20Settings
+
+    def stream() -> AsyncIterator[Return | Scan]:
+        return LW20Driver(LW20Settings.from_sensor(sensor), clock=time.monotonic).measurements()
+    return stream
+
+
+def _usharp(sensor: SensorConfig) -> MeasurementStream:
+    from companion.drivers.usharp.driver import UsharpDriver
+
+    async def stream() -> AsyncIterator[Return | Scan]:
+        async for cycle in UsharpDriver(sensor).measurements():
+            yield cycle.scan
+    return stream
+
+
+def _t79(sensors: list[SensorConfig]) -> MeasurementStream:
+    from companion.drivers.t79.driver import T79Driver
+
+    def stream() -> AsyncIterator[Return | Scan]:
+        return T79Driver(sensors).measurements()
+    return stream
+
+
+def build_drivers(cfg: Config) -> dict[str, MeasurementStream]:
+    """One measurement stream per device, from the transports; bad ones fail naming the key."""
+    streams: dict[str, MeasurementStream] = {}
+    t79_buses: dict[tuple[str, str], list[SensorConfig]] = {}
+    for i, s in enumerate(cfg.sensors):
+        tr, key = s.transport, f"sensors[{i}].transport"
+        if s.kind in ("laser", "lidar"):
+            if tr.kind != "serial" or not tr.port:
+                raise ConfigError(f"{key}.kind", tr.kind,
+                                  "serial with a port (the LW20/C) for `companion run`")
+            streams[s.id] = _lw20(s)
+        else:
+            if tr.kind != "can":
+                raise ConfigError(f"{key}.kind", tr.kind, "can (a radar) for `companion run`")
+            if tr.protocol == "usharp":
+                streams[s.id] = _usharp(s)
+            elif tr.protocol == "t79":
+                t79_buses.setdefault((tr.interface, tr.channel), []).append(s)
+            else:
+                raise ConfigError(f"{key}.protocol", tr.protocol, "usharp or t79")
+    for (interface, channel), sensors in t79_buses.items():
+        streams[f"t79@{interface}:{channel}"] = _t79(sensors)
+    return streams
+
+
+async def _run_driver(name: str, stream: MeasurementStream, core: CompanionCore,
+                      loop: asyncio.AbstractEventLoop) -> None:
+    """Feed one device into the core forever; a failure is logged and the driver restarted."""
+    while True:
+        try:
+            async for m in stream():
+                try:
+                    core.on_measurement(m, loop.time())
+                except UnknownSensorError as exc:
+                    log.warning("%s", exc)
+        except asyncio.CancelledError:
+            raise
+        except Exception as exc:  # a device problem must not stop the app
+            log.error("driver %s failed: %s; restarting in %.1f s", name, exc, DRIVER_RETRY_S)
+        await asyncio.sleep(DRIVER_RETRY_S)
+
+
+# ---------------------------------------------------------------------------- the app
+
+class CompanionApp:
+    """Wires the link, the drivers and the core; ``run()`` until ``stop()``."""
+
+    def __init__(self, cfg: Config, drivers: dict[str, MeasurementStream] | None = None) -> None:
+        check_supported(cfg)
+        self.cfg = cfg
+        self.core = CompanionCore(cfg)
+        self.drivers = build_drivers(cfg) if drivers is None else drivers
+        self.overruns = 0
+        self._stopping = asyncio.Event()
+
+    def stop(self) -> None:
+        self._stopping.set()
+
+    async def run(self, link: MavlinkLink | None = None) -> None:
+        loop = asyncio.get_running_loop()
+        mc = self.cfg.mavlink
+        link = link or MavlinkLink(mc.endpoint, mc.source_system, mc.source_component)
+
+        def deliver(msg: mav.MAVLink_message, t: float) -> None:
+            for reply in self.core.on_message(msg, t):
+                link.send(reply)
+
+        link.start(loop, deliver)
+        tasks = [asyncio.create_task(_run_driver(n, s, self.core, loop), name=n)
+                 for n, s in self.drivers.items()]
+        period = 1.0 / mc.guidance_rate_hz
+        next_t = next_health = loop.time()
+        try:
+            while not self._stopping.is_set():
+                now = loop.time()
+                for msg in self.core.step(now):
+                    link.send(msg)
+                if now >= next_health:
+                    next_health = now + HEALTH_PERIOD_S
+                    log.info("health %s", json.dumps(self.health(now), default=str))
+                next_t += period
+                if next_t < loop.time():
+                    self.overruns += 1
+                    next_t = loop.time() + period
+                with contextlib.suppress(TimeoutError):
+                    async with asyncio.timeout(max(0.0, next_t - loop.time())):
+                        await self._stopping.wait()
+        finally:
+            for task in tasks:
+                task.cancel()
+            for task in tasks:
+                with contextlib.suppress(asyncio.CancelledError, Exception):
+                    await task
+            link.close()
+
+    def health(self, now: float) -> dict[str, Any]:
+        return {**self.core.health(now), "loop_overruns": self.overruns}
+
+
+def _run(args: argparse.Namespace) -> int:
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(message)s")
+    try:
+        cfg = load_config(args.config)
+        check_supported(cfg)
+        build_drivers(cfg)  # transport errors fail here, before anything is opened
+
+        async def main() -> None:
+            app = CompanionApp(cfg)
+            loop = asyncio.get_running_loop()
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                loop.add_signal_handler(sig, app.stop)
+            await app.run()
+
+        asyncio.run(main())
+    except ConfigError as exc:
+        print(f"companion run: {exc}", flush=True)
+        return 2
+    return 0
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add ``run`` to the ``companion`` command."""
+    parser = subparsers.add_parser("run", help="run the companion on the aircraft")
+    parser.add_argument("--config", required=True, help="the YAML config (docs/configuration.md)")
+    parser.set_defaults(func=_run)

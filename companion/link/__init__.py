@@ -1,0 +1,1 @@
+"""The MAVLink side of the companion: frames and units, ego state, mission, commands."""

@@ -1,0 +1,211 @@
+"""Own-ship state and the mission path, built from the autopilot's telemetry.
+
+``EgoTracker`` keeps the latest of each message the guidance needs and turns them into
+the batch-1 ``EgoBatch`` of the core at the time the shell asks for (``ego(t)``):
+
+- position and ground velocity from GLOBAL_POSITION_INT (the fused EKF solution), dead-
+  reckoned from the time it arrived to ``t`` with that velocity, because the autopilot
+  streams it at 5-10 Hz while the guidance steps at its own rate;
+- heading = course over ground (what the kinematic model and the CPA test need); below
+  ``MIN_COURSE_SPEED`` the course is undefined and ATTITUDE's yaw stands in (then
+  GLOBAL_POSITION_INT.hdg);
+- VFR_HUD's airspeed for the health report; HEARTBEAT's custom_mode (the flight mode);
+  MISSION_CURRENT's seq (the item the autopilot flies to); HOME_POSITION latches the
+  origin of the local frame (``frames.LocalFrame``).
+
+``ego(t)`` is None while the origin is unknown or the position is older than the
+timeout: the caller treats that as the "no ego state" failsafe.
+
+``mission_path`` turns downloaded mission items into the guidance's ``PathBatch``: the
+NAV items that carry a position, in sequence order, with the mission seq of each
+waypoint so the guidance's waypoint index and the autopilot's current item can be
+mapped both ways.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
+from companion.avoid.limits import wrap_angle
+from companion.avoid.path import PathBatch
+from companion.batch import EgoBatch
+from companion.link.frames import (
+    LocalFrame,
+    cdeg_to_enu_rad,
+    deg_e7_to_deg,
+    ned_velocity_cm_to_enu,
+    ned_yaw_to_enu_rad,
+)
+
+MIN_COURSE_SPEED = 1.0  # m/s: below this the ground track gives no usable course
+
+# NAV commands whose lat/lon is a place the aircraft flies to (ArduPlane's mission).
+POSITION_NAV_COMMANDS = frozenset({
+    mav.MAV_CMD_NAV_WAYPOINT, mav.MAV_CMD_NAV_SPLINE_WAYPOINT, mav.MAV_CMD_NAV_LOITER_UNLIM,
+    mav.MAV_CMD_NAV_LOITER_TURNS, mav.MAV_CMD_NAV_LOITER_TIME, mav.MAV_CMD_NAV_LAND,
+    mav.MAV_CMD_NAV_LOITER_TO_ALT,
+})
+
+
+@dataclass(frozen=True)
+class MissionPath:
+    """The guidance path and, per waypoint, the mission sequence number it came from."""
+
+    path: PathBatch
+    seqs: tuple[int, ...]
+
+    def index_of_seq(self, seq: int) -> int:
+        """Path index of the first waypoint at or after mission item ``seq`` (last if none)."""
+        for i, s in enumerate(self.seqs):
+            if s >= seq:
+                return i
+        return len(self.seqs) - 1
+
+    def seq_of_index(self, index: int) -> int:
+        return self.seqs[min(max(index, 0), len(self.seqs) - 1)]
+
+
+def mission_path(items: Sequence[mav.MAVLink_mission_item_int_message],
+                 frame: LocalFrame) -> MissionPath | None:
+    """The NAV-with-position items (seq ≥ 1; item 0 is home) as a one-lane ``PathBatch``.
+
+    Items at lat = lon = 0 mean "here" to ArduPilot and have no fixed place: skipped.
+    DO_JUMP is not unrolled: while the autopilot flies AUTO its MISSION_CURRENT is
+    authoritative and resynchronises the guidance's waypoint. None if no item qualifies.
+    """
+    pts: list[tuple[float, float]] = []
+    seqs: list[int] = []
+    for it in sorted(items, key=lambda m: m.seq):
+        if it.seq < 1 or it.command not in POSITION_NAV_COMMANDS or (it.x == 0 and it.y == 0):
+            continue
+        pts.append(frame.to_local(deg_e7_to_deg(it.x), deg_e7_to_deg(it.y)))
+        seqs.append(int(it.seq))
+    if not pts:
+        return None
+    path = PathBatch(np.asarray(pts, dtype=float)[None, :, :],
+                     np.array([len(pts)], dtype=np.int64))
+    return MissionPath(path, tuple(seqs))
+
+
+@dataclass
+class _Fix:
+    t: float
+    x: float
+    y: float
+    vx: float
+    vy: float
+    hdg_cdeg: int
+
+
+class BootClock:
+    """Maps the autopilot's ``time_boot_ms`` onto the companion's clock.
+
+    offset = min over messages of (arrival - boot time): the least-delayed message bounds
+    the link latency, so a sample's own time is ``boot + offset`` however late it was
+    delivered (a 5 Hz position that waited 100 ms is 1.5 m old at 15 m/s). A mapped time
+    more than ``reset_s`` in the past means the autopilot rebooted (its clock restarted):
+    the offset is taken afresh.
+    """
+
+    def __init__(self, reset_s: float = 1.0) -> None:
+        self.reset_s = reset_s
+        self.offset: float | None = None
+
+    def sample_time(self, time_boot_ms: int, t: float) -> float:
+        boot = time_boot_ms / 1000.0
+        if self.offset is None or t - (boot + self.offset) > self.reset_s:
+            self.offset = t - boot
+        self.offset = min(self.offset, t - boot)
+        return boot + self.offset
+
+
+class EgoTracker:
+    """Latest telemetry of the autopilot, and the ``EgoBatch`` it implies at a time ``t``."""
+
+    def __init__(self, timeout_s: float) -> None:
+        self.timeout_s = timeout_s
+        self.frame: LocalFrame | None = None
+        self.mode: int | None = None  # HEARTBEAT.custom_mode
+        self.mode_t: float = -math.inf
+        self.heartbeat_t: float = -math.inf
+        self.mission_seq: int | None = None
+        self.mission_total: int | None = None
+        self.airspeed_mps: float | None = None
+        self.alt_rel_m: float | None = None
+        self._fix: _Fix | None = None
+        self._pending_fix: tuple[mav.MAVLink_message, float] | None = None
+        self._yaw: tuple[float, float, float] | None = None  # (t, ENU yaw, ENU yaw rate)
+        self.clock = BootClock()
+
+    def on_message(self, msg: mav.MAVLink_message, t: float) -> None:
+        """Take one message from the autopilot (others are ignored), received at ``t``."""
+        kind = msg.get_type()
+        if kind == "HEARTBEAT":
+            self.mode, self.mode_t = int(msg.custom_mode), t
+            self.heartbeat_t = t
+        elif kind == "GLOBAL_POSITION_INT":
+            self._on_position(msg, t)
+        elif kind == "ATTITUDE":
+            values = (msg.roll, msg.pitch, msg.yaw, msg.pitchspeed, msg.yawspeed)
+            if all(math.isfinite(v) for v in values) and abs(msg.pitch) < 1.5:
+                # Euler yaw rate from the body rates: ψ̇ = (q sinφ + r cosφ) / cosθ
+                rate = ((msg.pitchspeed * math.sin(msg.roll) + msg.yawspeed * math.cos(msg.roll))
+                        / math.cos(msg.pitch))
+                self._yaw = (self.clock.sample_time(msg.time_boot_ms, t),
+                             ned_yaw_to_enu_rad(msg.yaw), -rate)
+        elif kind == "VFR_HUD":
+            self.airspeed_mps = float(msg.airspeed) if math.isfinite(msg.airspeed) else None
+        elif kind == "MISSION_CURRENT":
+            self.mission_seq = int(msg.seq)
+            total = getattr(msg, "total", 0)  # MAVLink 2 extension; 0 = not sent
+            self.mission_total = int(total) if total else self.mission_total
+        elif kind == "HOME_POSITION" and self.frame is None and (msg.latitude or msg.longitude):
+            self.frame = LocalFrame.from_deg_e7(msg.latitude, msg.longitude)
+            if self._pending_fix is not None:
+                self._on_position(*self._pending_fix)
+                self._pending_fix = None
+
+    def _on_position(self, msg: mav.MAVLink_global_position_int_message, t: float) -> None:
+        if msg.lat == 0 and msg.lon == 0:
+            return  # no position yet (ArduPilot sends zeros before the EKF has an origin)
+        if self.frame is None:
+            self._pending_fix = (msg, t)  # kept until the origin is known
+            return
+        x, y = self.frame.local_of_deg_e7(msg.lat, msg.lon)
+        vx, vy = ned_velocity_cm_to_enu(msg.vx, msg.vy)
+        self._fix = _Fix(self.clock.sample_time(msg.time_boot_ms, t), x, y, vx, vy,
+                         int(msg.hdg))
+        self.alt_rel_m = msg.relative_alt / 1000.0
+
+    def yaw(self, t: float) -> float | None:
+        """ENU yaw of the body at ``t`` from a fresh ATTITUDE (rate-extrapolated), else None."""
+        if self._yaw is None or not -self.timeout_s <= t - self._yaw[0] <= self.timeout_s:
+            return None
+        t0, yaw, rate = self._yaw
+        return float(wrap_angle(yaw + rate * max(t - t0, 0.0)))
+
+    def position_age(self, t: float) -> float:
+        return math.inf if self._fix is None else t - self._fix.t
+
+    def ego(self, t: float) -> EgoBatch | None:
+        """Own ship at ``t`` (batch 1), or None if unknown or older than the timeout."""
+        fix = self._fix
+        if fix is None or t - fix.t > self.timeout_s:
+            return None
+        dt = max(t - fix.t, 0.0)
+        speed = math.hypot(fix.vx, fix.vy)
+        if speed >= MIN_COURSE_SPEED:
+            heading = math.atan2(fix.vy, fix.vx)
+        elif (yaw := self.yaw(t)) is not None:
+            heading = yaw
+        elif fix.hdg_cdeg != 65535:  # UINT16_MAX = unknown
+            heading = cdeg_to_enu_rad(fix.hdg_cdeg)
+        else:
+            heading = 0.0
+        pos = np.array([[fix.x + fix.vx * dt, fix.y + fix.vy * dt]])
+        return EgoBatch(pos=pos, heading=np.array([heading]), speed=np.array([speed]))

@@ -1,0 +1,144 @@
+"""Driver measurements -> one batch-1 ``SensorFrameBatch`` per configured sensor per step.
+
+Drivers run at their own rates (an LW20 at 388 Hz, a radar at 20-90 Hz) and the guidance
+at ``guidance_rate_hz``; the inbox keeps, per sensor, the latest look that arrived since
+the last step and hands fusion exactly what the fast-time simulator's sensors hand it
+(sitl/sensors_sim.py): the latest sample once per step, ``fresh`` False and all-NaN
+ranges when nothing new came. A faster sensor is decimated, as the simulator does.
+
+Shapes: a laser is one beam; a LIDAR sweep its beams; a radar frame is padded with NaN
+to ``RADAR_WIDTH`` targets (the nearest are kept if there are more, counted in
+``truncated``), so detection shapes do not change from step to step.
+
+σ: a measurement's own σ (e.g. a µSharp sector's bearing σ from its width) wins over
+the layout's, which is only the fallback when a driver reports none.
+
+The inbox also knows each sensor's age for the stale-sensor failsafe.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from companion.batch import SensorFrameBatch
+from companion.config import Config, SensorConfig
+from companion.measurement import Return, Scan
+
+RADAR_WIDTH = 16
+
+
+class UnknownSensorError(KeyError):
+    """A measurement names a sensor id that is not in the layout."""
+
+
+@dataclass
+class _Slot:
+    index: int
+    cfg: SensorConfig
+    latest: SensorFrameBatch | None = None
+    received_t: float = -math.inf
+    width: int = 1
+
+
+def _sigma(value: float, fallback: float) -> float:
+    return value if math.isfinite(value) and value > 0.0 else fallback
+
+
+class SensorInbox:
+    """Collects measurements by sensor id; ``frames(t)`` empties it once per step."""
+
+    def __init__(self, cfg: Config) -> None:
+        self._slots = {s.id: _Slot(i, s, width=RADAR_WIDTH if s.kind == "radar" else 1)
+                       for i, s in enumerate(cfg.sensors)}
+        self.truncated = 0
+        self.received = 0
+
+    @property
+    def sensor_ids(self) -> tuple[str, ...]:
+        return tuple(self._slots)
+
+    def _slot(self, sensor_id: str) -> _Slot:
+        try:
+            return self._slots[sensor_id]
+        except KeyError:
+            raise UnknownSensorError(f"measurement from sensor {sensor_id!r}, which is not in "
+                                     f"the layout ({', '.join(self._slots) or 'none'})") from None
+
+    def put(self, m: Return | Scan, t: float) -> None:
+        """A driver's measurement, received at ``t`` (the shell's monotonic clock)."""
+        slot = self._slot(m.sensor_id)
+        cfg = slot.cfg
+        if isinstance(m, Return):
+            ranges = np.array([np.nan if m.range_m is None else m.range_m])
+            bearings = np.array([m.bearing_rad])
+            sig_r, sig_a = m.sigma_range_m, m.sigma_bearing_rad
+        else:
+            ranges, bearings = m.ranges_m, m.bearings_rad
+            sig_r, sig_a = m.sigma_range_m, m.sigma_bearing_rad
+        if cfg.kind == "radar":
+            ranges, bearings = self._pad(ranges, bearings)
+        elif cfg.kind == "laser" and ranges.size != 1:
+            ranges, bearings = ranges[-1:], bearings[-1:]  # a laser look is one beam
+        slot.width = ranges.size
+        self._store(slot, ranges, bearings, _sigma(sig_r, cfg.sigma_range_m),
+                    _sigma(sig_a, cfg.sigma_bearing_rad), t)
+
+    def put_frame(self, frame: SensorFrameBatch, t: float) -> None:
+        """A ready batch-1 frame (the SITL's simulated sensors), received at ``t``."""
+        slot = next((s for s in self._slots.values() if s.index == frame.sensor_index), None)
+        if slot is None or frame.ranges.shape[0] != 1:
+            raise UnknownSensorError(f"frame for sensor index {frame.sensor_index} with "
+                                     f"{frame.ranges.shape[0]} lanes: not a batch-1 layout slot")
+        if not bool(frame.fresh[0]):
+            return
+        slot.width = frame.ranges.shape[1]
+        self._store(slot, frame.ranges[0], np.broadcast_to(frame.bearings, frame.ranges.shape)[0],
+                    frame.sigma_r, frame.sigma_a, t)
+
+    def _pad(self, ranges: np.ndarray, bearings: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        r = np.asarray(ranges, dtype=float)
+        b = np.asarray(bearings, dtype=float)
+        real = np.isfinite(r) & np.isfinite(b)
+        r, b = r[real], b[real]
+        if r.size > RADAR_WIDTH:
+            self.truncated += r.size - RADAR_WIDTH
+            keep = np.argsort(r, kind="stable")[:RADAR_WIDTH]
+            r, b = r[keep], b[keep]
+        out_r = np.full(RADAR_WIDTH, np.nan)
+        out_b = np.zeros(RADAR_WIDTH)
+        out_r[:r.size], out_b[:b.size] = r, b
+        return out_r, out_b
+
+    def _store(self, slot: _Slot, ranges: np.ndarray, bearings: np.ndarray, sig_r: float,
+               sig_a: float, t: float) -> None:
+        r = np.where(np.isfinite(ranges) & (ranges >= 0.0), ranges, np.nan)
+        b = np.where(np.isfinite(bearings), bearings, 0.0)
+        slot.latest = SensorFrameBatch(
+            kind=slot.cfg.kind, sensor_index=slot.index, ranges=r[None, :].astype(float),
+            bearings=b.astype(float), mount_yaw=np.array([slot.cfg.mount_yaw_rad]),
+            sigma_r=sig_r, sigma_a=sig_a, fresh=np.ones(1, dtype=bool))
+        slot.received_t = t
+        self.received += 1
+
+    def frames(self) -> list[SensorFrameBatch]:
+        """One frame per sensor in layout order; each latest look is handed out once."""
+        out = []
+        for slot in self._slots.values():
+            if slot.latest is not None:
+                out.append(slot.latest)
+                slot.latest = None
+            else:
+                out.append(SensorFrameBatch(
+                    kind=slot.cfg.kind, sensor_index=slot.index,
+                    ranges=np.full((1, slot.width), np.nan), bearings=np.zeros(slot.width),
+                    mount_yaw=np.array([slot.cfg.mount_yaw_rad]),
+                    sigma_r=slot.cfg.sigma_range_m, sigma_a=slot.cfg.sigma_bearing_rad,
+                    fresh=np.zeros(1, dtype=bool)))
+        return out
+
+    def ages(self, t: float) -> dict[str, float]:
+        """Seconds since each sensor's last look (inf if never)."""
+        return {sid: t - s.received_t for sid, s in self._slots.items()}

@@ -1,0 +1,65 @@
+"""Tier 3 smoke: the asyncio app over real UDP against the real-time MAVLink SITL."""
+
+from __future__ import annotations
+
+import asyncio
+import socket
+import threading
+
+import pytest
+
+from companion.app import CompanionApp, MavlinkLink
+from companion.config import parse_config
+from companion.measurement import Return
+from sitl.mavsim.harness import Sitl, SitlConfig
+from tests.companion_sitl import north_mission
+
+
+def _free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+async def _open_sky():
+    """A laser that sees nothing (no return every 20 ms), through the app's driver path."""
+    loop = asyncio.get_running_loop()
+    while True:
+        await asyncio.sleep(0.02)
+        yield Return("lw20", loop.time(), None, sigma_range_m=0.07)
+
+
+@pytest.mark.slow
+def test_app_links_up_downloads_the_mission_and_tracks_ego_over_udp():
+    port = _free_port()
+    cfg = parse_config({"mavlink": {"endpoint": f"udpin:127.0.0.1:{port}"},
+                        "sensors": [{"id": "lw20", "kind": "laser"}]})
+    sitl = Sitl(SitlConfig(mission=north_mission((300.0, 900.0))))
+    sitl.add_udp("companion", f"udp:127.0.0.1:{port}")
+    stop = threading.Event()
+    flyer = threading.Thread(target=sitl.run_realtime, args=(stop.is_set, 2.0), daemon=True)
+    app = CompanionApp(cfg, drivers={"lw20": _open_sky})
+    link = MavlinkLink(cfg.mavlink.endpoint, 1, 191)
+
+    async def main() -> dict:
+        task = asyncio.create_task(app.run(link))
+        await asyncio.sleep(4.0)
+        health = app.health(asyncio.get_running_loop().time())
+        app.stop()
+        await task
+        return health
+
+    flyer.start()
+    try:
+        health = asyncio.run(main())
+    finally:
+        stop.set()
+        flyer.join(5.0)
+        sitl.close()
+    assert health["failsafe"] == []  # heartbeat, home, ego, mission path: all there
+    assert health["mission_seq"] == 1 and health["phase"] == "monitor"
+    assert health["ego_age_s"] < 0.5
+    assert app.core.path is not None and app.core.path.seqs == (1, 2)
+    assert link.sent > 5 and link.blocked == 0
+    # our 10 Hz position request reached the autopilot (default is 5 Hz)
+    assert health["acks_accepted"] >= 2

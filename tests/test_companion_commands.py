@@ -1,0 +1,162 @@
+"""The guard, the steering encoders, the ACK book, and what the app refuses at start."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+from pymavlink.dialects.v20 import ardupilotmega as mav
+from pymavlink.quaternion import Quaternion
+
+from companion.app import build_drivers
+from companion.batch import EgoBatch, Guidance
+from companion.config import ConfigError, parse_config
+from companion.core import CompanionCore
+from companion.link.commands import (
+    ROLL_ONLY_MASK,
+    AckBook,
+    AttitudeSteering,
+    Guard,
+    HeadingSteering,
+    aim_course,
+    all_finite,
+    set_mode_message,
+)
+
+CFG = parse_config({"airframe": {"speed_mps": 15.0, "max_yaw_rate_dps": 20.0,
+                                 "max_roll_deg": 40.0},
+                    "mavlink": {"course_resend_deg": 5.0, "course_refresh_s": 2.0}})
+OMEGA = CFG.airframe.max_yaw_rate_rad_s
+TARGET = (1, 1)
+anything = st.floats(allow_nan=True, allow_infinity=True)
+
+
+def _g(course, rate, roll):
+    return Guidance(course=np.array([course]), turn_rate=np.array([rate]),
+                    roll=np.array([roll]), engaged=np.array([True]), track_id=np.array([3]))
+
+
+def _ego(heading=0.3, speed=15.0):
+    return EgoBatch(pos=np.zeros((1, 2)), heading=np.array([heading]), speed=np.array([speed]))
+
+
+@given(anything, anything, anything)
+def test_guard_never_lets_a_bad_value_through(course, rate, roll):
+    guard = Guard(CFG)
+    sp = guard.setpoint(_g(course, rate, roll), _ego())
+    for steering in (HeadingSteering(CFG), AttitudeSteering(CFG)):
+        for m in steering.step(TARGET, sp, 0.0):
+            assert all_finite(m)
+            if m.get_type() == "COMMAND_INT":
+                assert 0.0 <= m.param2 < 360.0
+                assert CFG.mavlink.lateral_accel_min_mps2 <= m.param3 <= (
+                    9.81 * math.tan(CFG.airframe.max_roll_rad) + 1e-9)
+            else:
+                assert abs(Quaternion(list(m.q)).euler[0]) <= CFG.airframe.max_roll_rad + 1e-6
+    bad = not all(math.isfinite(v) for v in (course, rate, roll)) or abs(rate) > OMEGA * (1 + 1e-9)
+    assert guard.bad_records == int(bad) and sp.held == bad
+
+
+def test_bad_record_is_replaced_by_the_last_good_course_and_wings_level():
+    guard = Guard(CFG)
+    good = guard.setpoint(_g(1.0, 0.1, 0.2), _ego())
+    held = guard.setpoint(_g(float("nan"), 0.1, 0.2), _ego())
+    assert not good.held and held.held and guard.bad_records == 1
+    assert held.course == 1.0 and held.roll == 0.0 and held.turn_rate == 0.0
+    first = Guard(CFG).setpoint(_g(0.0, 5.0 * OMEGA, 0.0), _ego(heading=0.3))
+    assert first.held and first.course == 0.3  # no good course yet: the current heading
+
+
+def test_roll_is_clamped_and_its_sign_converted():
+    sp = Guard(CFG).setpoint(_g(0.0, 0.1, math.radians(70.0)), _ego())  # ENU +: left bank
+    (m,) = AttitudeSteering(CFG).step(TARGET, sp, 1.0)
+    assert m.type_mask == ROLL_ONLY_MASK
+    roll = Quaternion(list(m.q)).euler[0]
+    assert math.isclose(roll, -CFG.airframe.max_roll_rad, abs_tol=1e-6)  # NED: left = negative
+
+
+def test_heading_resent_only_on_change_or_refresh():
+    st_ = HeadingSteering(CFG)
+    guard = Guard(CFG)
+    course0 = math.pi / 2  # north
+    sent = []
+    for i, c in enumerate([0.0, 2.0, 4.0, 6.0, 6.5, 7.0]):  # degrees of turn
+        sp = guard.setpoint(_g(course0 - math.radians(c), -0.05, 0.0), _ego(heading=course0))
+        sent.append(bool(st_.step(TARGET, sp, 0.1 * i)))
+    assert sent == [True, False, False, True, False, False]
+    sp = guard.setpoint(_g(course0 - math.radians(7.0), -0.05, 0.0), _ego(heading=course0))
+    (m,) = st_.step(TARGET, sp, 2.4)  # refresh after course_refresh_s
+    assert m.command == mav.MAV_CMD_GUIDED_CHANGE_HEADING and m.param1 == 0
+    assert math.isclose(m.param2, 7.0, abs_tol=1e-6)
+
+
+def test_lateral_accel_floor_and_turn():
+    st_ = HeadingSteering(CFG)
+    sp = Guard(CFG).setpoint(_g(0.0, 0.1, 0.0), _ego(heading=0.0))
+    (m,) = st_.step(TARGET, sp, 0.0)
+    assert m.param3 == CFG.mavlink.lateral_accel_min_mps2  # 15 * 0.1 = 1.5 < floor 5
+    sp = Guard(CFG).setpoint(_g(0.05, OMEGA, 0.0), _ego(heading=0.0))
+    st_.reset()
+    (m,) = st_.step(TARGET, sp, 0.0)
+    assert math.isclose(m.param3, 15.0 * OMEGA)
+
+
+def test_at_the_rate_limit_the_course_aims_ahead():
+    sp = Guard(CFG).setpoint(_g(0.0 + OMEGA * 0.1, OMEGA, 0.0), _ego(heading=0.0))
+    assert math.isclose(aim_course(sp, OMEGA, 1.0), OMEGA * 1.0)
+    slow = Guard(CFG).setpoint(_g(0.01, 0.1, 0.0), _ego(heading=0.0))
+    assert aim_course(slow, OMEGA, 1.0) == 0.01  # not at the limit: the guidance's own
+    far = Guard(CFG).setpoint(_g(-OMEGA * 0.1, -OMEGA, 0.0), _ego(heading=0.0))
+    assert math.isclose(aim_course(far, OMEGA, 100.0), -math.pi / 2)  # at most a quarter turn
+
+
+def test_ack_book_counts_refusals_and_timeouts():
+    book = AckBook()
+    book.expect(mav.MAV_CMD_DO_SET_MODE, 0.0)
+    assert not book.overdue(mav.MAV_CMD_DO_SET_MODE, 0.5, 1.0)
+    assert book.overdue(mav.MAV_CMD_DO_SET_MODE, 1.5, 1.0) and book.timeouts == 1
+    book.on_ack(mav.MAVLink_command_ack_message(43002, mav.MAV_RESULT_FAILED, 0, 0, 1, 191))
+    book.on_ack(mav.MAVLink_command_ack_message(176, mav.MAV_RESULT_ACCEPTED, 0, 0, 1, 191))
+    assert book.refused == {"MAV_CMD_GUIDED_CHANGE_HEADING:MAV_RESULT_FAILED": 1}
+    assert book.accepted == 1 and book.refusals == 1
+
+
+def test_all_finite_spots_a_nan_anywhere():
+    assert all_finite(set_mode_message(TARGET, 15))
+    bad = mav.MAVLink_set_attitude_target_message(0, 1, 1, 198, [1, 0, float("nan"), 0], 0, 0,
+                                                  0, 0)
+    assert not all_finite(bad)
+
+
+def test_px4_and_transportless_sensors_are_refused_at_start():
+    with pytest.raises(ConfigError, match=r"mavlink\.flavour.*PX4"):
+        CompanionCore(parse_config({"mavlink": {"flavour": "px4"},
+                                    "sensors": [{"kind": "laser"}]}))
+    with pytest.raises(ConfigError, match="at least one sensor"):
+        CompanionCore(parse_config({}))
+    with pytest.raises(ConfigError) as err:
+        build_drivers(parse_config({"sensors": [{"kind": "radar"}]}))
+    assert err.value.key == "sensors[0].transport.kind"
+    with pytest.raises(ConfigError) as err:
+        build_drivers(parse_config({"sensors": [
+            {"kind": "radar", "transport": {"kind": "can", "protocol": "sonar"}}]}))
+    assert err.value.key == "sensors[0].transport.protocol"
+    streams = build_drivers(parse_config({"sensors": [
+        {"id": "l", "kind": "laser", "transport": {"kind": "serial", "port": "/dev/ttyS9"}},
+        {"id": "a", "kind": "radar", "transport": {"kind": "can", "protocol": "t79"}},
+        {"id": "b", "kind": "radar", "transport": {"kind": "can", "protocol": "t79",
+                                                   "radar_id": 1}}]}))
+    assert sorted(streams) == ["l", "t79@socketcan:can0"]  # both T-79s share one bus driver
+
+
+def test_companion_run_refuses_px4_naming_the_key(tmp_path, capsys):
+    from companion.cli import main
+
+    cfg = tmp_path / "px4.yaml"
+    cfg.write_text("mavlink: {flavour: px4}\nsensors: [{kind: laser, transport: "
+                   "{kind: serial, port: /dev/ttyS9}}]\n")
+    assert main(["run", "--config", str(cfg)]) == 2
+    assert "mavlink.flavour" in capsys.readouterr().out

@@ -1,0 +1,153 @@
+"""Tier 2: CompanionCore flies the in-process MAVLink SITL round a static obstacle.
+
+A straight AUTO mission due north with a 10 m-radius obstacle on the second leg. The core
+sees only MAVLink (telemetry in, commands out, real bytes on the harness's in-memory link)
+and the simulated radar (sitl/sensors_sim.py). Each flight is ~60-80 s of JSBSim flight
+in about a second of wall time.
+"""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
+from companion.link.commands import AUTO, GUIDED, LOITER, ROLL_ONLY_MASK
+from sitl.world import Circle
+from tests.companion_sitl import config, north_mission, start
+
+MISSION = north_mission((200.0, 1000.0, 1400.0))
+OBSTACLE = Circle(0.0, 600.0, 10.0)  # x east, y north about home, on the 200 -> 1000 m leg
+FLIGHT_S = 80.0
+
+
+def _fly(cfg, **kw):
+    flight, tick = start(cfg, MISSION, (OBSTACLE,), **kw)
+    for _ in range(round(FLIGHT_S * cfg.mavlink.guidance_rate_hz)):
+        tick()
+    return flight
+
+
+def _commands(flight, command):
+    return [m for m in flight.sent() if m.get_type() in ("COMMAND_LONG", "COMMAND_INT")
+            and m.command == command]
+
+
+def _assert_nothing_non_finite(sent):
+    for m in sent:
+        for name in m.get_fieldnames():
+            v = getattr(m, name)
+            for x in (v if isinstance(v, list) else [v]):
+                assert not (isinstance(x, float) and not math.isfinite(x)), (m, name)
+
+
+@pytest.mark.parametrize("steering", ["heading", "attitude"])
+def test_avoids_the_obstacle_then_hands_back_and_reaches_the_next_waypoint(steering):
+    cfg = config(steering=steering)
+    flight = _fly(cfg)
+    modes = [m for _, m in flight.modes]
+    assert modes[:3] == [AUTO, GUIDED, AUTO], flight.modes
+    assert flight.min_clearance_m > cfg.avoidance.r_s_m
+    assert flight.sitl.vehicle.current_seq == 3  # waypoint 2 (north 1000 m) was reached
+    sent = flight.sent()
+    _assert_nothing_non_finite(sent)
+    set_modes = [int(m.param2) for m in _commands(flight, mav.MAV_CMD_DO_SET_MODE)]
+    assert set_modes == [GUIDED, AUTO]
+    if steering == "heading":
+        heads = _commands(flight, mav.MAV_CMD_GUIDED_CHANGE_HEADING)
+        assert heads and all(m.get_type() == "COMMAND_INT" for m in heads)
+        assert all(0.0 <= m.param2 < 360.0 and m.param1 == 0 for m in heads)
+        cap = 9.81 * math.tan(cfg.airframe.max_roll_rad)
+        assert all(cfg.mavlink.lateral_accel_min_mps2 <= m.param3 <= cap + 1e-9 for m in heads)
+        # re-sent on change only, far fewer than one per guidance step while engaged
+        engaged_steps = sum(1 for _, _, phase in flight.steps if phase == "engaged")
+        assert len(heads) < engaged_steps / 2
+    else:
+        atts = [m for m in sent if m.get_type() == "SET_ATTITUDE_TARGET"]
+        assert atts and all(m.type_mask == ROLL_ONLY_MASK for m in atts)
+    health = flight.core.health(flight.sitl.t_s)
+    assert health["refusals"] == {} and health["bad_guidance_records"] == 0
+
+
+def test_without_the_companion_the_mission_hits_the_obstacle():
+    """The control case: the same flight with the core's commands thrown away."""
+    cfg = config()
+    flight, tick = start(cfg, MISSION, (OBSTACLE,))
+    flight.tap.inner = _Void()
+    for _ in range(round(45.0 * cfg.mavlink.guidance_rate_hz)):
+        tick()
+    assert flight.min_clearance_m < 1.0
+
+
+class _Void:
+    def write(self, data: bytes) -> None:
+        pass
+
+
+def test_hand_back_comes_hand_back_s_after_the_last_threat():
+    cfg = config(hand_back_s=4.0)
+    flight = _fly(cfg)
+    last_threat = max(t for t, threat, phase in flight.steps if threat and phase == "engaged")
+    auto_t = [t for t, m in flight.outbox if m.get_type() == "COMMAND_LONG"
+              and m.command == mav.MAV_CMD_DO_SET_MODE and int(m.param2) == AUTO]
+    period = 1.0 / cfg.mavlink.guidance_rate_hz
+    assert len(auto_t) == 1
+    # calm from the first step without a threat: one period after the last threat
+    assert 4.0 < auto_t[0] - last_threat <= 4.0 + period + 1e-6
+
+
+def test_lost_position_stream_hands_back_to_auto_at_once():
+    cfg = config(hand_back_s=30.0)  # only the failsafe can hand back within the flight
+    state = {"engaged_t": None}
+
+    def hide(msg, t):
+        if state["engaged_t"] is None and flight_ref[0].core.phase.value == "engaged":
+            state["engaged_t"] = t
+        lost = state["engaged_t"] is not None and t > state["engaged_t"] + 0.5
+        return lost and msg.get_type() == "GLOBAL_POSITION_INT"
+
+    flight_ref = []
+    flight, tick = start(cfg, MISSION, (OBSTACLE,), hide=hide)
+    flight_ref.append(flight)
+    for _ in range(round(50.0 * cfg.mavlink.guidance_rate_hz)):
+        tick()
+    assert [m for _, m in flight.modes][:3] == [AUTO, GUIDED, AUTO]
+    back = next(t for t, m in flight.modes if m == AUTO and t > state["engaged_t"])
+    timeout = cfg.mavlink.ego_timeout_s
+    assert back - (state["engaged_t"] + 0.5) <= timeout + 0.3
+    health = flight.core.health(flight.sitl.t_s)
+    assert health["failsafe_hand_backs"] == 1 and "no ego state" in health["failsafe"]
+
+
+def test_stale_radar_never_engages():
+    cfg = config()
+    flight = _fly(cfg, radar_on=lambda t: t < 20.0)  # silent long before the obstacle
+    assert [m for _, m in flight.modes] == [AUTO]
+    assert _commands(flight, mav.MAV_CMD_DO_SET_MODE) == []
+    assert "sensor radar0 stale" in flight.core.health(flight.sitl.t_s)["failsafe"]
+
+
+def test_radar_lost_while_avoiding_hands_back():
+    cfg = config(hand_back_s=30.0)
+    flight = _fly(cfg, radar_on=lambda t: t < 36.0)  # engagement starts at ~35 s
+    assert [m for _, m in flight.modes][:3] == [AUTO, GUIDED, AUTO]
+    assert flight.core.counts["failsafe_hand_backs"] == 1
+
+
+def test_a_pilot_mode_change_wins_and_the_companion_stops_steering():
+    cfg = config(hand_back_s=3.0)
+    flight, tick = start(cfg, MISSION, (OBSTACLE,))
+    switched = None
+    for _ in range(round(60.0 * cfg.mavlink.guidance_rate_hz)):
+        tick()
+        if switched is None and flight.core.phase.value == "engaged":
+            switched = flight.sitl.t_s
+            assert flight.sitl.vehicle.set_mode(LOITER) == mav.MAV_RESULT_ACCEPTED  # the pilot
+    assert switched is not None
+    assert flight.core.counts["overridden"] == 1
+    late = [m for t, m in flight.outbox if t > switched + 1.5
+            and m.get_type() in ("COMMAND_LONG", "COMMAND_INT", "SET_ATTITUDE_TARGET")
+            and getattr(m, "command", None) != mav.MAV_CMD_SET_MESSAGE_INTERVAL]
+    assert late == []  # no steering, no mode change: the aircraft stays in the pilot's LOITER
+    assert flight.sitl.vehicle.mode == LOITER
