@@ -124,6 +124,9 @@ class FusionConfig:
     weight_tau: float = 1.0
     reference_sigma_mps: float = 0.3
     lidar_breakpoint_rad: float = math.radians(10.0)  # Borges & Aldon λ, docs/fusion.md
+    # σ of the unknown offset from a single beam's surface hit to the obstacle centre
+    # (docs/fusion.md "Single-beam lasers"): √(E[a²]/2) for radii a ~ U(0.5, 2) m (Table 4).
+    laser_centre_sigma_m: float = 0.94
 
 
 @dataclass(frozen=True)
@@ -143,7 +146,7 @@ class AvoidanceConfig:
     cutoff_rad: float = math.radians(90.0)
     look_ahead_s: float = 10.0
     head_on_side: str = "right"
-    swirl_side: str = "goal"  # the paper's geometric rule; "cpa" [PROP], see docs/avoidance.md
+    swirl_side: str = "cpa"  # [PROP]; "goal" = the paper's geometric rule, docs/avoidance.md
     waypoint_radius_m: float | None = None  # None: max(R_s, V/ω_max)
 
 
@@ -218,6 +221,7 @@ _FUSION: tuple[_Rule, ...] = (
     ("weight_tau", "weight_tau", 0.0, 1000.0, False),
     ("reference_sigma_mps", "reference_sigma_mps", 0.0, 100.0, False),
     ("lidar_breakpoint_deg", "lidar_breakpoint_rad", 1.0, 89.0, True),
+    ("laser_centre_sigma_m", "laser_centre_sigma_m", 0.0, 100.0, False),
 )
 _AVOID: tuple[_Rule, ...] = (
     ("alpha_pf", "alpha_pf", 0.0, 1.0, False),

@@ -62,7 +62,8 @@ class Summary:
 
     @property
     def success_rate(self) -> float:
-        return 1.0 - self.failures / self.n if self.n else float("nan")
+        # (n - failures) / n, not 1 - failures / n: 22/50 prints 0.44, not 0.43999999999999995
+        return (self.n - self.failures) / self.n if self.n else float("nan")
 
     def as_dict(self) -> dict[str, float | int]:
         return {"metric": self.metric, "failures": self.failures,

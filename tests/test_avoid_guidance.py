@@ -270,9 +270,9 @@ def test_closed_loop_crossing_obstacle_is_passed_behind(from_right):
 def test_goal_mode_keeps_the_paper_rule_and_passes_in_front(from_right):
     """``swirl_side: goal`` is the geometric rule: the obstacle starts off to one side of the
     path, so the UAV turns away from that side, across the obstacle's path."""
-    goal = scaled(8.0, 168.0)
-    assert goal.avoidance.swirl_side == "goal"  # the default
-    cpa = replace(goal, avoidance=replace(goal.avoidance, swirl_side="cpa"))
+    cpa = scaled(8.0, 168.0)
+    assert cpa.avoidance.swirl_side == "cpa"  # the default
+    goal = replace(cpa, avoidance=replace(cpa.avoidance, swirl_side="goal"))
     d_goal, behind = _crossing_pass(goal, from_right)
     assert not behind
     assert d_goal < _crossing_pass(cpa, from_right)[0]
@@ -280,9 +280,9 @@ def test_goal_mode_keeps_the_paper_rule_and_passes_in_front(from_right):
 
 def test_swirl_side_config_key_parses_round_trips_and_rejects_typos():
     from companion.config import ConfigError, dump_config, parse_config
-    assert parse_config({}).avoidance.swirl_side == "goal"
-    cfg = parse_config({"avoidance": {"swirl_side": "cpa"}})
-    assert cfg.avoidance.swirl_side == "cpa"
-    assert parse_config(dump_config(cfg)).avoidance.swirl_side == "cpa"
+    assert parse_config({}).avoidance.swirl_side == "cpa"
+    cfg = parse_config({"avoidance": {"swirl_side": "goal"}})
+    assert cfg.avoidance.swirl_side == "goal"
+    assert parse_config(dump_config(cfg)).avoidance.swirl_side == "goal"
     with pytest.raises(ConfigError, match=r"avoidance\.swirl_side"):
         parse_config({"avoidance": {"swirl_side": "behind"}})

@@ -136,6 +136,8 @@ def test_single_beam_laser_equals_the_lidar_one_point_cluster():
     ok = c.valid
     np.testing.assert_array_equal(det.valid, ok)
     np.testing.assert_allclose(det.z[ok], zw[ok], rtol=0, atol=1e-9)
+    # Plus the surface-to-centre variance that a fixed beam adds (docs/fusion.md).
+    Rw = Rw + cfg.fusion.laser_centre_sigma_m ** 2 * np.eye(2)
     np.testing.assert_allclose(det.R[ok], Rw[ok], rtol=1e-9, atol=1e-12)
     np.testing.assert_array_equal(det.diameter[ok], c.diameter[ok])
     np.testing.assert_array_equal(det.z[~ok], 0.0)

@@ -90,6 +90,15 @@ def _frame_planes(frame: SensorFrameBatch, yaw: np.ndarray, cfg: Config) -> tupl
     method of ``conversions.py``) is rotation-covariant: converting at the world bearing
     α + yaw gives C z and C R Cᵀ directly, without a separate rotation. LIDAR circles are
     built in the sensor frame and rotated.
+
+    A single fixed beam ranges a point on the obstacle's surface, which lies one radius a
+    from the centre the track stands for, in a direction the beam cannot tell: wherever
+    the beam crosses the circle, or whichever side each of two beams hits. Left out of R
+    (σ_r ≈ 7 cm, a few cm across), that offset sliding along the surface reads as a
+    confident, wrong velocity and splits one obstacle into several tracks. It is modelled
+    as zero-mean isotropic noise, R += σ_c²·I with σ_c = ``fusion.laser_centre_sigma_m``
+    (docs/fusion.md "Single-beam lasers"); isotropic is also rotation-invariant, so it is
+    added in the world frame directly.
     """
     sensor = cfg.sensors[frame.sensor_index]
     ranges = np.asarray(frame.ranges, dtype=float)
@@ -109,14 +118,16 @@ def _frame_planes(frame: SensorFrameBatch, yaw: np.ndarray, cfg: Config) -> tupl
         planes = polar_planes(np.where(valid, r, 0.0), world, frame.sigma_r, frame.sigma_a,
                               cfg.fusion.radar_conversion)
         return (*planes, np.full(valid.shape, np.nan), valid)
-    # A single beam is a one-point cluster (lidar.py): centre = the point, R = R_lin,
-    # D = max(r·width, D_min); computed here without the clustering machinery.
+    # A single beam is a one-point cluster (lidar.py): centre = the point, D =
+    # max(r·width, D_min); computed here without the clustering machinery. Its R is R_lin
+    # plus σ_c²·I for the unknown offset of the surface hit from the obstacle centre.
     width = sensor.angular_step_rad if frame.kind == "lidar" else sensor.fov_rad
-    planes = polar_planes(np.where(valid, r, np.nan), world, frame.sigma_r, frame.sigma_a,
-                          "standard")
+    x, y, r00, r01, r11 = polar_planes(np.where(valid, r, np.nan), world, frame.sigma_r,
+                                       frame.sigma_a, "standard")
+    centre_var = cfg.fusion.laser_centre_sigma_m ** 2
     with np.errstate(invalid="ignore"):
         spot = np.maximum(r * width, cfg.fusion.min_diameter_m)
-    return (*planes, spot, valid)
+    return x, y, r00 + centre_var, r01, r11 + centre_var, spot, valid
 
 
 #: Planes of the detection buffer: z (2), R (2x2), diameter, range.
