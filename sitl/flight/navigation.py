@@ -143,6 +143,18 @@ class Waypoint:
     alt_m: float
 
 
+def waypoint_reached(north_m: float, east_m: float, prev_ne: tuple[float, float],
+                     target_ne: tuple[float, float], radius_m: float) -> bool:
+    """ArduPlane's ``reached_waypoint``: inside ``radius_m`` of the target, or past the line
+    through it perpendicular to the leg from ``prev_ne`` (so an overshoot never makes the
+    aircraft turn back). A leg under 1 m has no direction, so only the radius counts."""
+    dn, de = target_ne[0] - north_m, target_ne[1] - east_m
+    if math.hypot(dn, de) <= radius_m:
+        return True
+    ln, le = target_ne[0] - prev_ne[0], target_ne[1] - prev_ne[1]
+    return ln * dn + le * de < 0.0 and math.hypot(ln, le) > 1.0
+
+
 class WaypointSequencer:
     """Which leg of a mission is active; advances when a waypoint is reached.
 
@@ -180,11 +192,8 @@ class WaypointSequencer:
         if self.finished:
             return False
         wp = self.target
-        an, ae = self.prev_ne
-        dn, de = wp.north_m - s.north_m, wp.east_m - s.east_m
-        ln, le = wp.north_m - an, wp.east_m - ae
-        passed = dn * ln + de * le < 0.0  # the waypoint is behind along the leg
-        if math.hypot(dn, de) > self.radius_m and not passed:
+        if not waypoint_reached(s.north_m, s.east_m, self.prev_ne, (wp.north_m, wp.east_m),
+                                self.radius_m):
             return False
         self.prev_ne = (wp.north_m, wp.east_m)
         if self.index + 1 < len(self.waypoints):

@@ -26,6 +26,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 from companion.link.frames import LocalFrame
 from sitl.flight.aircraft import AircraftState
 from sitl.flight.autopilot import bank_limit_for_lateral_accel
+from sitl.flight.navigation import waypoint_reached
 from sitl.mavsim.missions import MissionItem, home_item
 
 MANUAL, AUTO, RTL, LOITER, GUIDED = 0, 10, 11, 12, 15
@@ -444,16 +445,12 @@ class PlaneVehicle:
     def _reached(self, state: AircraftState, nav: _Nav) -> bool:
         """ArduPlane's ``reached_waypoint``: inside the radius or past the finish line."""
         t = nav.target
-        dn, de = t.north - state.north_m, t.east - state.east_m
         if self.mission[self.current_seq].command == NAV_TAKEOFF:
             return state.alt_m >= t.alt_amsl - 5.0
         radius = nav.acceptance_m if nav.acceptance_m > 0 else self.params.wp_radius_m
         if nav.loiter_s > 0 or nav.loiter_forever:
             radius = max(radius, t.loiter_radius)
-        if math.hypot(dn, de) <= radius:
-            return True
-        ln, le = t.north - nav.prev[0], t.east - nav.prev[1]
-        return ln * dn + le * de < 0.0 and math.hypot(ln, le) > 1.0
+        return waypoint_reached(state.north_m, state.east_m, nav.prev, (t.north, t.east), radius)
 
     def _demand(self, state: AircraftState) -> Demand:
         nav = self._nav
