@@ -9,7 +9,11 @@
   optimiser generation (30 candidate β, each judged on the same 50 scenarios); the
   scenario set itself is drawn once per optimisation and not timed.
 
-Usage: ``python benchmarks/fast_sim.py [--json] [--profile]``.
+The machine is shared and noisy, so the generation is run ``--repeats`` times (default
+3): ``generation_s`` is the median and ``steps_per_s_b1500`` is taken from it;
+``generation_runs`` lists every run's time.
+
+Usage: ``python benchmarks/fast_sim.py [--repeats 3] [--json] [--profile]``.
 """
 
 from __future__ import annotations
@@ -18,6 +22,7 @@ import argparse
 import cProfile
 import json
 import pstats
+import statistics
 import time
 from pathlib import Path
 
@@ -33,7 +38,8 @@ LAYOUT = Path(__file__).resolve().parents[1] / "examples" / "layouts" / "set_a.y
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--json", action="store_true")
-    ap.add_argument("--profile", action="store_true", help="print where the generation's time goes")
+    ap.add_argument("--repeats", type=int, default=3, help="generations; the median is reported")
+    ap.add_argument("--profile", action="store_true", help="print where the generations' time goes")
     args = ap.parse_args()
     cfg = load_config(LAYOUT)
     scenarios = generate(50, 1, cfg)
@@ -49,16 +55,20 @@ def main() -> None:
 
     evaluate(cfg, scenarios, yaws[:2])  # warm caches
     prof = cProfile.Profile() if args.profile else None
-    t0 = time.perf_counter()
-    if prof:
-        prof.enable()
-    _, res = evaluate(cfg, scenarios, yaws)
-    if prof:
-        prof.disable()
-    gen = time.perf_counter() - t0
+    runs = []
+    for _ in range(max(args.repeats, 1)):
+        t0 = time.perf_counter()
+        if prof:
+            prof.enable()
+        _, res = evaluate(cfg, scenarios, yaws)
+        if prof:
+            prof.disable()
+        runs.append(time.perf_counter() - t0)
+    gen = statistics.median(runs)
     b1500 = res.d_min.shape[0] * res.steps / gen
     out = {"steps_per_s_b1": round(best_b1, 1), "steps_per_s_b1500": round(b1500, 1),
            "ratio": round(b1500 / best_b1, 1), "generation_s": round(gen, 3),
+           "generation_runs": [round(r, 3) for r in runs],
            "lanes": int(res.d_min.shape[0]), "lockstep_steps": int(res.steps)}
     if prof:
         pstats.Stats(prof).sort_stats("tottime").print_stats(25)

@@ -9,9 +9,11 @@ The core is called exactly as the aircraft calls it; nothing here re-implements 
 Lanes are (scenario x layout) pairs: the sensor kinds and parameters come from one
 ``Config`` (fusion needs them per sensor slot), the mount yaw of each slot is per lane.
 A lane stops counting once every obstacle is passed (behind, diverging, outside R_s)
-or at ``t_max``; finished lanes are masked (their metrics frozen), never removed, so
-the arrays keep their shape, and the loop ends when every lane is done. A lane's result
-is therefore independent of the batch it ran in.
+or at ``t_max``; finished lanes are masked (their metrics frozen), and the loop ends
+when every lane is done. Once enough lanes are finished they are retired: the live
+lanes' arrays, the core's states included, are cut down to the live lanes
+(``take_lanes``). The core computes each lane from that lane alone, so neither
+masking nor retiring changes a lane's result: it is independent of the batch it ran in.
 
 ``avoid=False`` is the no-avoidance run of the scenario generator: the same guidance
 (the path follower) fed no tracks, and no sensors.
@@ -20,7 +22,8 @@ is therefore independent of the batch it ran in.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, fields, is_dataclass, replace
+from typing import TypeVar
 
 import numpy as np
 
@@ -31,11 +34,15 @@ from companion.batch import EgoBatch, Guidance, TrackBatch
 from companion.config import Config
 from companion.fusion.pipeline import fusion_step
 from companion.fusion.tracker import TrackerState, init_tracker
+from companion.rowwise import any_k
 from sitl.metrics import Zones, zones
 from sitl.sensors_sim import LaneNoise, SimSensor
 from sitl.world import World, centre_distance
 
 DEFAULT_DT = 0.05  # s: 20 Hz guidance; see sensors_sim for how faster sensors are sampled
+# Retire finished lanes once no more than this fraction of the live batch is still needed:
+# each cut copies every state once, so it is only worth it when a good share can go.
+_RETIRE_AT = 0.875
 
 
 @dataclass(frozen=True)
@@ -64,6 +71,7 @@ class RunResult:
 
 DEFAULT_SETTINGS = SimSettings()
 
+T = TypeVar("T")
 StepHook = Callable[[int, float, EgoBatch, TrackerState | None, Guidance], None]
 
 
@@ -80,6 +88,37 @@ def _no_tracks(b: int, k: int) -> TrackBatch:
                       last_update=np.zeros((b, k)))
 
 
+def _rows(a: np.ndarray, idx: np.ndarray) -> np.ndarray:
+    """``a[idx]`` along the lane axis 0, in ``a``'s own memory order.
+
+    The core keeps some state plane-major behind lane-major views (x as (4, B, K) seen as
+    (B, K, 4)); a plain ``a[idx]`` would hand it back lane-major. Same values either way,
+    but the core's fast paths expect their layout.
+    """
+    order = np.argsort([-s for s in a.strides], kind="stable")  # outermost axis first
+    outer = np.take(a.transpose(order), idx, axis=int(np.flatnonzero(order == 0)[0]))
+    return outer.transpose(np.argsort(order))
+
+
+def take_lanes(state: T, idx: np.ndarray) -> T:
+    """The lanes ``idx`` of a batch dataclass (every array field has the lane axis first;
+    nested batch dataclasses are cut too, other fields are kept)."""
+    b = None
+    changes = {}
+    for f in fields(state):
+        v = getattr(state, f.name)
+        if isinstance(v, np.ndarray):
+            if b is None:
+                b = v.shape[0] if v.ndim else -1
+            if v.ndim == 0 or v.shape[0] != b:
+                raise TypeError(f"{type(state).__name__}.{f.name} {v.shape} has no lane axis "
+                                f"of {b}: cannot take lanes")
+            changes[f.name] = _rows(v, idx)
+        elif is_dataclass(v):
+            changes[f.name] = take_lanes(v, idx)
+    return replace(state, **changes)
+
+
 def _passed(ego: EgoBatch, centres: np.ndarray, obs_vel: np.ndarray, valid: np.ndarray,
             dist: np.ndarray, r_s: np.ndarray) -> np.ndarray:
     """(B,) every valid obstacle is behind the UAV, diverging and outside its R_s.
@@ -94,7 +133,7 @@ def _passed(ego: EgoBatch, centres: np.ndarray, obs_vel: np.ndarray, valid: np.n
     behind = dpx * hx + dpy * hy < 0.0
     diverging = dpx * (obs_vel[..., 0] - hx * ego.speed[:, None]) \
         + dpy * (obs_vel[..., 1] - hy * ego.speed[:, None]) > 0.0
-    return np.all((behind & diverging & (dist > r_s)) | ~valid, axis=1)
+    return ~any_k(valid & ~(behind & diverging & (dist > r_s)))  # all(...) over a short axis
 
 
 def run(world: World, cfg: Config, noise_keys: list[np.random.SeedSequence],
@@ -104,6 +143,13 @@ def run(world: World, cfg: Config, noise_keys: list[np.random.SeedSequence],
 
     ``noise_keys`` has one seed per lane (repeat a scenario's key across layouts for
     common random numbers); ``mount_yaw`` (B, S) defaults to the config's layout.
+
+    Lanes whose results are final (done, and past their figure tail when recording) are
+    retired: every per-lane array, the core's states included, is cut down to the live
+    lanes once enough have retired (``_RETIRE_AT``). Lane independence of the core makes
+    this exact; it saves the work of the ~30 % of lane-steps an optimiser batch spends
+    on lanes that are already done. ``on_step`` sees the whole batch, so with a hook no
+    lane is retired.
     """
     b = world.size
     if len(noise_keys) != b:
@@ -115,7 +161,7 @@ def run(world: World, cfg: Config, noise_keys: list[np.random.SeedSequence],
     sensors = [SimSensor(i, s) for i, s in enumerate(cfg.sensors)] if settings.avoid else []
     widths = [s.noise_width(world.obstacles.capacity) for s in sensors]
     offsets = np.concatenate([[0], np.cumsum(widths)]).astype(int)
-    noise = LaneNoise(noise_keys, max(int(offsets[-1]), 1))
+    noise = LaneNoise(noise_keys, max(int(offsets[-1]), 1)) if settings.avoid else None
     sensor_range = max((s.range_m for s in cfg.sensors), default=0.0)
 
     path = PathBatch(world.waypoints, world.n_waypoints)
@@ -127,20 +173,23 @@ def run(world: World, cfg: Config, noise_keys: list[np.random.SeedSequence],
 
     obs = world.obstacles
     z = zones(obs.radius, cfg.avoidance)
-    d_min = centre_distance(ego.pos, obs.at(0.0), obs.valid)
-    active = np.ones(b, dtype=bool)
+    # Full-batch results (retired lanes are final here) and the live lanes' working copies.
+    d_min = np.empty((b, obs.capacity))
     t_end = np.full(b, settings.t_max)
+    lanes = np.arange(b)  # batch index of each live lane
+    centres = obs.at(0.0)
+    d_live = centre_distance(ego.pos, centres, obs.valid)
+    act_live, r_s = np.ones(b, dtype=bool), z.r_s
     n_max = round(settings.t_max / dt)
     traj = [ego.pos.copy()] if settings.record else None
     engaged = [] if settings.record else None
 
     step = 0
-    while step < n_max and (active.any() or (
+    while step < n_max and (act_live.any() or (
             settings.record and step * dt < t_end.max() + settings.tail_s)):
         t = step * dt
         if settings.avoid:
             eps = noise.at(step)
-            centres = obs.at(t)
             frames = [s.observe(obs, centres, ego, yaws[:, i], eps[:, offsets[i]:offsets[i + 1]],
                                 s.fresh(step, dt)) for i, s in enumerate(sensors)]
             tracker = fusion_step(tracker, frames, ego, t, cfg)
@@ -156,16 +205,33 @@ def run(world: World, cfg: Config, noise_keys: list[np.random.SeedSequence],
         ego = EgoBatch(pos, heading, ego.speed)
         step += 1
         t = step * dt
-        centres = obs.at(t)
+        centres = obs.at(t)  # also what the sensors see at the start of the next step
         dist = centre_distance(pos, centres, obs.valid)
-        d_min = np.where(active[:, None], np.minimum(d_min, dist), d_min)
+        d_live = np.where(act_live[:, None], np.minimum(d_live, dist), d_live)
         if settings.record:
-            traj.append(np.where((t <= t_end + settings.tail_s)[:, None], pos, np.nan))
-            engaged.append(guid.engaged & active)
-        done = active & _passed(ego, centres, obs.vel, obs.valid, dist, z.r_s)
-        t_end = np.where(done, t, t_end)
-        active &= ~done
+            full_pos = np.full((b, 2), np.nan)
+            full_pos[lanes] = np.where((t <= t_end[lanes] + settings.tail_s)[:, None], pos,
+                                       np.nan)
+            traj.append(full_pos)
+            full_eng = np.zeros(b, dtype=bool)
+            full_eng[lanes] = guid.engaged & act_live
+            engaged.append(full_eng)
+        done = act_live & _passed(ego, centres, obs.vel, obs.valid, dist, r_s)
+        if done.any():
+            t_end[lanes[done]] = t
+            act_live &= ~done
+        final = ~act_live & (t > t_end[lanes] + settings.tail_s if settings.record else True)
+        keep = np.flatnonzero(~final)
+        if on_step is None and 0 < keep.size <= _RETIRE_AT * lanes.size:
+            d_min[lanes] = d_live
+            lanes, d_live, act_live, r_s = lanes[keep], d_live[keep], act_live[keep], r_s[keep]
+            ego, path, avoid_state, obs, no_tracks = (
+                take_lanes(x, keep) for x in (ego, path, avoid_state, obs, no_tracks))
+            yaws, centres = yaws[keep], centres[keep]
+            if settings.avoid:
+                tracker, noise = take_lanes(tracker, keep), noise.take(keep)
+    d_min[lanes] = d_live
 
-    return RunResult(d_min=d_min, zones=z, valid=obs.valid.copy(), t_end=t_end, steps=step,
-                     trajectory=np.array(traj) if traj is not None else None,
+    return RunResult(d_min=d_min, zones=z, valid=world.obstacles.valid.copy(), t_end=t_end,
+                     steps=step, trajectory=np.array(traj) if traj is not None else None,
                      engaged=np.array(engaged) if engaged is not None else None)

@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -45,14 +46,19 @@ class SimSensor:
     index: int
     cfg: SensorConfig
 
-    @property
+    @cached_property
     def bearings(self) -> np.ndarray:
-        """(N,) beam bearings from the boresight for laser/LIDAR (radar: one per obstacle)."""
+        """(N,) beam bearings from the boresight for laser/LIDAR (radar: one per obstacle).
+
+        Computed once and read-only: every frame of the run shares this array."""
         if self.cfg.kind == "laser" or self.cfg.fov_rad < self.cfg.angular_step_rad:
-            return np.zeros(1)
-        n = math.floor(self.cfg.fov_rad / self.cfg.angular_step_rad + 1e-9) + 1
-        half = 0.5 * (n - 1) * self.cfg.angular_step_rad
-        return np.linspace(-half, half, n)
+            out = np.zeros(1)
+        else:
+            n = math.floor(self.cfg.fov_rad / self.cfg.angular_step_rad + 1e-9) + 1
+            half = 0.5 * (n - 1) * self.cfg.angular_step_rad
+            out = np.linspace(-half, half, n)
+        out.flags.writeable = False
+        return out
 
     def noise_width(self, capacity: int) -> int:
         """Standard normals this sensor consumes per step and lane (range + angle)."""
@@ -112,20 +118,30 @@ class LaneNoise:
     """Per-lane standard-normal streams, drawn in blocks of steps.
 
     Lane k's numbers depend only on its key, never on the batch it runs in: that is what
-    makes "lane k of a batch == lane k alone" hold for a noisy simulation.
+    makes "lane k of a batch == lane k alone" hold for a noisy simulation. A generator
+    fills its stream in order whatever the block size, so ``block`` only trades memory
+    for call overhead. Each lane's block is drawn straight into its row of the buffer
+    (lane-major, ``out=``: no temporary, no strided copy).
     """
 
     def __init__(self, keys: list[np.random.SeedSequence], width: int, block: int = 64) -> None:
         self._gens = [np.random.default_rng(k) for k in keys]
-        self._width = width
         self._block = block
         self._start = -block
-        self._buf = np.zeros((block, len(keys), width))
+        self._buf = np.zeros((len(keys), block, width))
 
     def at(self, step: int) -> np.ndarray:
         """(B, width) normals of step ``step`` (steps must be visited in increasing order)."""
         if step >= self._start + self._block:
             self._start = step - step % self._block
-            for k, g in enumerate(self._gens):
-                self._buf[:, k, :] = g.standard_normal((self._block, self._width))
-        return self._buf[step - self._start]
+            for g, row in zip(self._gens, self._buf, strict=True):
+                g.standard_normal(out=row)
+        return self._buf[:, step - self._start]
+
+    def take(self, lanes: np.ndarray) -> LaneNoise:
+        """The streams of ``lanes`` only, each carrying on exactly where it was."""
+        out = LaneNoise([], self._buf.shape[2], self._block)
+        out._gens = [self._gens[k] for k in lanes]
+        out._start = self._start
+        out._buf = self._buf[lanes]
+        return out

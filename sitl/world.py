@@ -18,6 +18,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from companion.rowwise import min_k
+
 # A finite stand-in for "no obstacle" in invalid slots: far away and never hit.
 _FAR = 1.0e9
 
@@ -198,5 +200,5 @@ def cast_rays(origin: np.ndarray, angles: np.ndarray, obstacles: Obstacles, cent
     # Range along the centre ray to the true circle; a beam that grazes it with its edge
     # only reads the along-ray distance of closest approach (its nearest lit point).
     rng = np.maximum(t_ca - np.sqrt(np.maximum(r * r - perp2, 0.0)), 0.0)
-    rng = np.where(hit, rng, np.inf).min(axis=-1)
+    rng = min_k(np.where(hit, rng, np.inf).reshape(-1, rng.shape[-1])).reshape(rng.shape[:2])
     return np.where(rng <= max_range, rng, np.nan)

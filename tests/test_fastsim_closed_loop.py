@@ -8,9 +8,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from companion.batch import EgoBatch
 from companion.config import load_config
+from companion.fusion.tracker import init_tracker
+from sitl import fastsim
 from sitl.evaluate import evaluate, symmetric_yaws
-from sitl.fastsim import SimSettings, run
+from sitl.fastsim import SimSettings, run, take_lanes
 from sitl.metrics import collisions
 from sitl.scenarios import Table4, generate
 from sitl.world import Circle, Lane, build_world
@@ -87,3 +90,42 @@ def test_bad_lane_inputs_are_rejected():
         run(world, cfg, [np.random.SeedSequence(1)])
     with pytest.raises(ValueError, match="mount_yaw"):
         run(world, cfg, np.random.SeedSequence(1).spawn(3), np.zeros((3, 1)))
+
+
+def test_retiring_finished_lanes_changes_no_result(monkeypatch):
+    """A run retires done lanes from its batch; a run with a hook never does. Both agree
+    bit for bit, metrics, end times and (recorded) trajectories."""
+    cfg = load_config(LAYOUTS / "set_c.yaml")
+    scen = generate(8, 2, cfg)
+    world = scen.world.take(np.tile(np.arange(8), 2))
+    keys, yaws = scen.noise_keys * 2, np.repeat(symmetric_yaws(cfg, np.radians([10.0, 35.0])),
+                                                8, axis=0)
+    sizes = []
+    spy = fastsim.fusion_step
+    monkeypatch.setattr(fastsim, "fusion_step",
+                        lambda st, fr, ego, t, c: sizes.append(ego.size) or spy(st, fr, ego, t, c))
+    whole = run(world, cfg, keys, yaws, on_step=lambda *_: None)
+    assert set(sizes) == {16}
+    sizes.clear()
+    cut = run(world, cfg, keys, yaws)
+    assert sizes[0] == 16 and sizes[-1] < 16  # lanes were retired on the way
+    assert cut.steps == whole.steps
+    assert np.array_equal(cut.d_min, whole.d_min) and np.array_equal(cut.t_end, whole.t_end)
+    rec = SimSettings(record=True, tail_s=0.5)
+    a, b = run(world, cfg, keys, yaws, rec), run(world, cfg, keys, yaws, rec, lambda *_: None)
+    assert np.array_equal(a.trajectory, b.trajectory, equal_nan=True)
+    assert np.array_equal(a.engaged, b.engaged) and np.array_equal(a.d_min, b.d_min)
+
+
+def test_take_lanes_cuts_every_lane_field_and_keeps_the_memory_layout():
+    cfg = load_config(LAYOUTS / "set_c.yaml")
+    state = init_tracker(5, cfg, len(cfg.sensors))
+    idx = np.array([3, 1, 3])
+    cut = take_lanes(state, idx)
+    for whole, part in [(state.tracks.x, cut.tracks.x), (state.tracks.P, cut.tracks.P),
+                        (state.mem_z, cut.mem_z), (state.next_id, cut.next_id)]:
+        assert np.array_equal(part, whole[idx])
+        assert np.argsort(part.strides).tolist() == np.argsort(whole.strides).tolist()
+    assert cut.tracks.active.shape == (3, cfg.fusion.max_tracks) and np.isnan(cut.t)
+    with pytest.raises(TypeError, match="lane axis"):  # speed has 4 entries for 5 lanes
+        take_lanes(EgoBatch(np.zeros((5, 2)), np.zeros(5), np.zeros(4)), idx)

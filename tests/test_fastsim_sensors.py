@@ -89,3 +89,18 @@ def test_lane_noise_depends_only_on_the_lane_key():
     again = LaneNoise(keys, 4, block=8)
     assert np.array_equal(again.at(0), LaneNoise(keys, 4, block=8).at(0))
     assert not np.array_equal(batch.at(19)[0], batch.at(19)[1])
+
+
+def test_lane_noise_block_size_and_taking_lanes_do_not_change_any_stream():
+    keys = np.random.SeedSequence(9).spawn(4)
+    ref = LaneNoise(keys, 3, block=64)
+    small = LaneNoise(keys, 3, block=5)
+    steps = [ref.at(s).copy() for s in range(12)]
+    for s in range(12):
+        assert np.array_equal(small.at(s), steps[s])
+    cut = LaneNoise(keys, 3, block=5)
+    for s in range(7):
+        cut.at(s)
+    cut = cut.take(np.array([2, 0]))  # mid-block: the rest of the block, then fresh draws
+    for s in range(7, 12):
+        assert np.array_equal(cut.at(s), steps[s][[2, 0]])
