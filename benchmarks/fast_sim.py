@@ -3,7 +3,8 @@
 - ``steps_per_s_b1``: one scenario lane of set (a), closed loop (sensors, fusion_step,
   guidance_step, kinematics), steps per wall second (best of 3).
 - ``steps_per_s_b1500``: 30 layouts x 50 scenarios of set (a) in one lock-step batch,
-  lane-steps per wall second (lanes x lock-step iterations / time).
+  lane-steps per wall second, counting each lane's steps until it finished (a finished
+  lane is retired from the batch, so its idle lock-step iterations are not counted).
 - ``ratio``: the batching gain, b1500 / b1.
 - ``generation_s``: wall time of that 1500-lane batch run to completion, i.e. one
   optimiser generation (30 candidate β, each judged on the same 50 scenarios); the
@@ -30,6 +31,7 @@ import numpy as np
 
 from companion.config import load_config
 from sitl.evaluate import evaluate, symmetric_yaws
+from sitl.fastsim import DEFAULT_SETTINGS
 from sitl.scenarios import generate
 
 LAYOUT = Path(__file__).resolve().parents[1] / "examples" / "layouts" / "set_a.yaml"
@@ -65,7 +67,8 @@ def main() -> None:
             prof.disable()
         runs.append(time.perf_counter() - t0)
     gen = statistics.median(runs)
-    b1500 = res.d_min.shape[0] * res.steps / gen
+    lane_steps = float(np.ceil(res.t_end / DEFAULT_SETTINGS.dt - 1e-9).sum())
+    b1500 = lane_steps / gen
     out = {"steps_per_s_b1": round(best_b1, 1), "steps_per_s_b1500": round(b1500, 1),
            "ratio": round(b1500 / best_b1, 1), "generation_s": round(gen, 3),
            "generation_runs": [round(r, 3) for r in runs],
