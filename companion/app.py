@@ -15,7 +15,8 @@ decision; this module only owns time, I/O and scheduling:
   it delivers, the core's stale-sensor failsafe keeps the companion from engaging.
 - The guidance loop at ``guidance_rate_hz`` on the loop's monotonic clock (no drift: the
   next tick is scheduled from the previous one, and skipped ticks are counted).
-- Health: ``CompanionCore.health`` logged as one JSON line every ``HEALTH_PERIOD_S``.
+- Health: ``CompanionCore.health`` and the drivers' counters (``DriverStream.health``)
+  logged as one JSON line every ``HEALTH_PERIOD_S``.
 
 ``companion run --config FILE`` runs it until SIGINT/SIGTERM.
 """
@@ -38,6 +39,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from companion.config import Config, ConfigError, SensorConfig, load_config
 from companion.core import CompanionCore, check_supported
+from companion.drivers.health import DriverHealth
 from companion.link.commands import all_finite
 from companion.measurement import Return, Scan
 from companion.sensor_inbox import UnknownSensorError
@@ -105,12 +107,27 @@ class MavlinkLink:
 MeasurementStream = Callable[[], AsyncIterator[Return | Scan]]
 
 
+class DriverStream:
+    """A device's measurement stream and its driver's health, for the health line.
+
+    One driver object for the app's life, so its counters (frames, malformed, rate,
+    reconnects) survive a stream restart and the health line shows the device as a
+    whole, not its latest attempt.
+    """
+
+    def __init__(self, measurements: MeasurementStream, health: DriverHealth) -> None:
+        self._measurements = measurements
+        self.health = health
+
+    def __call__(self) -> AsyncIterator[Return | Scan]:
+        return self._measurements()
+
+
 def _lw20(sensor: SensorConfig) -> MeasurementStream:
     from companion.drivers.lw20.driver import LW20Driver, LW20Settings
 
-    def stream() -> AsyncIterator[Return | Scan]:
-        return LW20Driver(LW20Settings.from_sensor(sensor), clock=time.monotonic).measurements()
-    return stream
+    driver = LW20Driver(LW20Settings.from_sensor(sensor), clock=time.monotonic)
+    return DriverStream(driver.measurements, driver.health)
 
 
 def _usharp(sensor: SensorConfig) -> MeasurementStream:
@@ -226,7 +243,9 @@ class CompanionApp:
             link.close()
 
     def health(self, now: float) -> dict[str, Any]:
-        return {**self.core.health(now), "loop_overruns": self.overruns}
+        drivers = {name: s.health.snapshot(now) for name, s in self.drivers.items()
+                   if isinstance(s, DriverStream)}  # the loop's clock is time.monotonic
+        return {**self.core.health(now), "loop_overruns": self.overruns, "drivers": drivers}
 
 
 def _run(args: argparse.Namespace) -> int:

@@ -3,6 +3,8 @@
 Runs until SIGINT/SIGTERM, then closes its sockets and the truth log. ``--gcs`` and
 ``--companion`` take ArduPilot SITL-style endpoints (``udp:HOST:PORT`` sends to a client
 listening there, ``udpin:HOST:PORT`` listens); ``--speedup K`` runs the clock K times faster.
+``--lw20-pty PATH --layout FILE`` also serves the layout's LW20/C on a pty behind PATH,
+seeing this vehicle's world (``sitl.devices.lw20_truth``): the multi-process tier's laser.
 """
 
 from __future__ import annotations
@@ -12,6 +14,8 @@ import signal
 import sys
 from pathlib import Path
 
+from companion.config import ConfigError, load_config
+from sitl.devices.lw20_truth import LayoutSensorError, attach_lw20, lw20_sensor
 from sitl.mavsim.harness import Sitl, SitlConfig
 from sitl.mavsim.links import EndpointError
 from sitl.mavsim.missions import MissionFileError, load_mission
@@ -48,6 +52,12 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="JSON-lines truth log of vehicle and obstacles")
     p.add_argument("--duration", type=float, default=float("inf"),
                    help="stop after this many simulated seconds")
+    p.add_argument("--lw20-pty", type=Path, metavar="PATH",
+                   help="serve the layout's LW20/C on a pty, symlinked at PATH")
+    p.add_argument("--layout", type=Path, metavar="FILE",
+                   help="the companion's YAML config: the LW20's mount yaw, range and FOV")
+    p.add_argument("--lw20-sensor", metavar="ID",
+                   help="which laser/lidar of the layout (default: the first)")
     p.set_defaults(func=run)
 
 
@@ -60,6 +70,14 @@ def run(args: argparse.Namespace) -> int:
     except MissionFileError as exc:
         print(f"sitl autopilot: {exc}", file=sys.stderr)
         return 2
+    if args.lw20_pty is not None and args.layout is None:
+        print("sitl autopilot: --lw20-pty needs --layout FILE", file=sys.stderr)
+        return 2
+    try:
+        lw20 = lw20_sensor(load_config(args.layout), args.lw20_sensor) if args.lw20_pty else None
+    except (ConfigError, LayoutSensorError, OSError) as exc:
+        print(f"sitl autopilot: --layout {args.layout}: {exc}", file=sys.stderr)
+        return 2
     config = SitlConfig(mission=mission, obstacles=tuple(args.obstacle),
                         initial_mode=MODES_BY_NAME[args.mode] if args.mode else None,
                         truth_log=args.truth_log)
@@ -71,6 +89,7 @@ def run(args: argparse.Namespace) -> int:
         sitl.close()
         print(f"sitl autopilot: {exc}", file=sys.stderr)
         return 2
+    emulator = None if lw20 is None else attach_lw20(sitl, lw20, args.lw20_pty)
     stop = {"now": False}
 
     def _stop(signum: int, frame: object) -> None:
@@ -81,9 +100,13 @@ def run(args: argparse.Namespace) -> int:
     print(f"sitl autopilot: GCS {args.gcs}, companion {args.companion}, "
           f"speedup {args.speedup:g}, mode {MODE_NAMES[sitl.vehicle.mode]}, "
           f"{len(mission) - 1 if mission else 0} mission items", flush=True)
+    if emulator is not None:
+        print(f"sitl autopilot: LW20 {lw20.id} on {args.lw20_pty}", flush=True)
     try:
         sitl.run_realtime(lambda: stop["now"], args.speedup, args.duration)
     finally:
+        if emulator is not None:
+            emulator.stop()
         sitl.close()
     print(f"sitl autopilot: stopped at t={sitl.t_s:.1f} s", flush=True)
     return 0
