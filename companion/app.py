@@ -29,6 +29,7 @@ import contextlib
 import json
 import logging
 import signal
+import sys
 import threading
 import time
 from collections.abc import AsyncIterator, Callable
@@ -264,7 +265,7 @@ def _run(args: argparse.Namespace) -> int:
 
         asyncio.run(main())
     except ConfigError as exc:
-        print(f"companion run: {exc}", flush=True)
+        print(f"companion run: {exc}", file=sys.stderr, flush=True)
         return 2
     return 0
 

@@ -159,4 +159,4 @@ def test_companion_run_refuses_px4_naming_the_key(tmp_path, capsys):
     cfg.write_text("mavlink: {flavour: px4}\nsensors: [{kind: laser, transport: "
                    "{kind: serial, port: /dev/ttyS9}}]\n")
     assert main(["run", "--config", str(cfg)]) == 2
-    assert "mavlink.flavour" in capsys.readouterr().out
+    assert "mavlink.flavour" in capsys.readouterr().err
