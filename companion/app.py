@@ -15,7 +15,7 @@ decision; this module only owns time, I/O and scheduling:
   it delivers, the core's stale-sensor failsafe keeps the companion from engaging.
 - The guidance loop at ``guidance_rate_hz`` on the loop's monotonic clock (no drift: the
   next tick is scheduled from the previous one, and skipped ticks are counted).
-- Health: ``CompanionCore.health`` and the drivers' counters (``DriverStream.health``)
+- Health: ``CompanionCore.health`` and the drivers' counters (``DriverStream.snapshot``)
   logged as one JSON line every ``HEALTH_PERIOD_S``.
 
 ``companion run --config FILE`` runs it until SIGINT/SIGTERM.
@@ -40,7 +40,6 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from companion.config import Config, ConfigError, SensorConfig, load_config
 from companion.core import CompanionCore, check_supported
-from companion.drivers.health import DriverHealth
 from companion.link.commands import all_finite
 from companion.measurement import Return, Scan
 from companion.sensor_inbox import UnknownSensorError
@@ -113,44 +112,52 @@ class DriverStream:
 
     One driver object for the app's life, so its counters (frames, malformed, rate,
     reconnects) survive a stream restart and the health line shows the device as a
-    whole, not its latest attempt.
+    whole, not its latest attempt. Constructing a driver opens nothing (the transports
+    open on the first measurement), so building the streams is safe at start-up.
     """
 
-    def __init__(self, measurements: MeasurementStream, health: DriverHealth) -> None:
+    def __init__(self, measurements: MeasurementStream,
+                 snapshot: Callable[[float], dict[str, Any]]) -> None:
         self._measurements = measurements
-        self.health = health
+        self.snapshot = snapshot
 
     def __call__(self) -> AsyncIterator[Return | Scan]:
         return self._measurements()
 
 
-def _lw20(sensor: SensorConfig) -> MeasurementStream:
+def _lw20(sensor: SensorConfig) -> DriverStream:
     from companion.drivers.lw20.driver import LW20Driver, LW20Settings
 
     driver = LW20Driver(LW20Settings.from_sensor(sensor), clock=time.monotonic)
-    return DriverStream(driver.measurements, driver.health)
+    return DriverStream(driver.measurements, driver.health.snapshot)
 
 
-def _usharp(sensor: SensorConfig) -> MeasurementStream:
+def _usharp(sensor: SensorConfig) -> DriverStream:
     from companion.drivers.usharp.driver import UsharpDriver
 
+    driver = UsharpDriver(sensor)
+
     async def stream() -> AsyncIterator[Return | Scan]:
-        async for cycle in UsharpDriver(sensor).measurements():
+        async for cycle in driver.measurements():
             yield cycle.scan
-    return stream
+    return DriverStream(stream, driver.health.snapshot)
 
 
-def _t79(sensors: list[SensorConfig]) -> MeasurementStream:
+def _t79(sensors: list[SensorConfig]) -> DriverStream:
     from companion.drivers.t79.driver import T79Driver
 
-    def stream() -> AsyncIterator[Return | Scan]:
-        return T79Driver(sensors).measurements()
-    return stream
+    driver = T79Driver(sensors)
+
+    def snapshot(now: float) -> dict[str, Any]:
+        """The bus link's counters and each radar's, one T-79 driver owning the bus."""
+        return {"link": driver.link_health.snapshot(now),
+                **{f"radar{n}": h.snapshot(now) for n, h in driver.health.items()}}
+    return DriverStream(driver.measurements, snapshot)
 
 
-def build_drivers(cfg: Config) -> dict[str, MeasurementStream]:
+def build_drivers(cfg: Config) -> dict[str, DriverStream]:
     """One measurement stream per device, from the transports; bad ones fail naming the key."""
-    streams: dict[str, MeasurementStream] = {}
+    streams: dict[str, DriverStream] = {}
     t79_buses: dict[tuple[str, str], list[SensorConfig]] = {}
     for i, s in enumerate(cfg.sensors):
         tr, key = s.transport, f"sensors[{i}].transport"
@@ -244,8 +251,10 @@ class CompanionApp:
             link.close()
 
     def health(self, now: float) -> dict[str, Any]:
-        drivers = {name: s.health.snapshot(now) for name, s in self.drivers.items()
-                   if isinstance(s, DriverStream)}  # the loop's clock is time.monotonic
+        # the loop's clock is time.monotonic, the drivers' clock too; injected test streams
+        # that are plain callables have no health of their own
+        drivers = {name: s.snapshot(now) for name, s in self.drivers.items()
+                   if isinstance(s, DriverStream)}
         return {**self.core.health(now), "loop_overruns": self.overruns, "drivers": drivers}
 
 
