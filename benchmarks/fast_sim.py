@@ -21,13 +21,13 @@ from __future__ import annotations
 
 import argparse
 import cProfile
-import json
 import pstats
 import statistics
 import time
 from pathlib import Path
 
 import numpy as np
+from report import emit
 
 from companion.config import load_config
 from sitl.evaluate import evaluate, symmetric_yaws
@@ -75,11 +75,7 @@ def main() -> None:
            "lanes": int(res.d_min.shape[0]), "lockstep_steps": int(res.steps)}
     if prof:
         pstats.Stats(prof).sort_stats("tottime").print_stats(25)
-    if args.json:
-        print(json.dumps(out))
-    else:
-        for k, v in out.items():
-            print(f"{k:18s} {v}")
+    emit(out, args.json)
 
 
 if __name__ == "__main__":

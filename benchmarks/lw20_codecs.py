@@ -8,12 +8,13 @@ Raspberry-Pi-class CPU; this prints the margin. Usage:
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from report import emit
 
 from companion.drivers.lw20 import lwnx, mmi
 
@@ -51,11 +52,7 @@ def main() -> int:
     args = ap.parse_args()
     result = {"mmi_lines_per_s": round(bench_mmi(args.n)),
               "lwnx_cmd44_per_s": round(bench_lwnx(args.n)), "wire_max_hz": 388}
-    if args.json:
-        print(json.dumps(result))
-    else:
-        for k, v in result.items():
-            print(f"{k:>18}: {v}")
+    emit(result, args.json)
     return 0
 
 

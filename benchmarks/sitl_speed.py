@@ -14,9 +14,10 @@ The machine is shared and noisy, so the flight is repeated and the median report
 from __future__ import annotations
 
 import argparse
-import json
 import time
 from pathlib import Path
+
+from report import emit
 
 from sitl.mavsim.harness import Sitl, SitlConfig
 from sitl.mavsim.missions import load_mission
@@ -35,11 +36,7 @@ def main() -> int:
     factors = [float(r["realtime_factor"]) for r in runs]
     median_run = sorted(runs, key=lambda r: float(r["realtime_factor"]))[len(runs) // 2]
     result = {**median_run, "runs": factors}
-    if args.json:
-        print(json.dumps(result))
-    else:
-        for k, v in result.items():
-            print(f"{k}: {v}")
+    emit(result, args.json)
     return 0
 
 
