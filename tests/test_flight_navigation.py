@@ -9,12 +9,12 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from sitl.flight.aircraft import AircraftState
+from sitl.flight.autopilot import roll_for_lateral_accel
 from sitl.flight.navigation import (
     L1Controller,
     L1Params,
     Waypoint,
     WaypointSequencer,
-    roll_for_lateral_accel,
 )
 from sitl.flight.sim import FlightSim
 

@@ -206,8 +206,7 @@ class LowLevelAutopilot:
         psidot = (s.q_rad_s * math.sin(s.roll_rad) + s.r_rad_s * math.cos(s.roll_rad)) / (
             cp if cp > 0.2 else 0.2)
         omega = p.course_kp * err - p.course_kd * psidot
-        roll = math.atan(v * omega / G)
-        return _clip(roll, -self._bank_limit, self._bank_limit)
+        return roll_for_lateral_accel(v * omega, self._bank_limit)
 
     def update(self, s: AircraftState, dt: float) -> Controls:
         """One autopilot tick of ``dt`` seconds: read the state, return the controls."""
@@ -306,6 +305,16 @@ class LowLevelAutopilot:
         return out
 
 
+def roll_for_lateral_accel(a_lat_mps2: float, roll_limit_rad: float) -> float:
+    """Bank angle of a level coordinated turn with this lateral acceleration, limited.
+
+    The one place the autopilot turns an acceleration into a bank (φ = atan(a/g)): the
+    course loop, L1 navigation and ArduPlane's 43002 bank cap all go through it.
+    """
+    roll = math.atan(a_lat_mps2 / G)
+    return max(-roll_limit_rad, min(roll_limit_rad, roll))
+
+
 def bank_limit_for_lateral_accel(a_lat_mps2: float, roll_limit_rad: float) -> float:
     """ArduPlane's reading of GUIDED_CHANGE_HEADING param3: a lateral-acceleration cap.
 
@@ -313,4 +322,4 @@ def bank_limit_for_lateral_accel(a_lat_mps2: float, roll_limit_rad: float) -> fl
     the roll limit.
     """
     a = _finite("lateral acceleration", a_lat_mps2)
-    return min(math.atan(max(abs(a), 0.05) / G), roll_limit_rad)
+    return roll_for_lateral_accel(max(abs(a), 0.05), roll_limit_rad)

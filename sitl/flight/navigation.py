@@ -4,7 +4,7 @@ The guidance law is Park, Deyst & How's nonlinear L1 guidance ("A New Nonlinear 
 Logic for Trajectory Tracking", AIAA GNC 2004) in the form ArduPilot's AP_L1_Control flies
 it, so the SITL turns, captures and circles the way ArduPlane does with the same
 NAVL1_PERIOD / NAVL1_DAMPING. Output is a lateral acceleration demand (m/s², + = turn right),
-which ``roll_for_lateral_accel`` turns into a bank for ``LowLevelAutopilot.set_nav_roll``.
+which ``autopilot.roll_for_lateral_accel`` turns into a bank for ``LowLevelAutopilot.set_nav_roll``.
 
 Positions are local (north, east) metres, as in ``AircraftState``.
 """
@@ -15,7 +15,6 @@ import math
 from dataclasses import dataclass
 
 from sitl.flight.aircraft import AircraftState
-from sitl.flight.autopilot import G
 
 _HALF_PI = 0.5 * math.pi
 
@@ -23,12 +22,6 @@ _HALF_PI = 0.5 * math.pi
 def _cross(ax: float, ay: float, bx: float, by: float) -> float:
     """z of a x b in the (north, east) plane: + when b is clockwise (right) of a."""
     return ax * by - ay * bx
-
-
-def roll_for_lateral_accel(a_lat_mps2: float, roll_limit_rad: float) -> float:
-    """Bank angle of a level coordinated turn with this lateral acceleration, limited."""
-    roll = math.atan(a_lat_mps2 / G)
-    return max(-roll_limit_rad, min(roll_limit_rad, roll))
 
 
 @dataclass(frozen=True)

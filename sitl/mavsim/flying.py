@@ -10,8 +10,8 @@ go to TECS unless pitch or throttle are forced.
 from __future__ import annotations
 
 from sitl.flight.aircraft import AircraftState
-from sitl.flight.autopilot import LowLevelAutopilot
-from sitl.flight.navigation import L1Controller, roll_for_lateral_accel
+from sitl.flight.autopilot import LowLevelAutopilot, roll_for_lateral_accel
+from sitl.flight.navigation import L1Controller
 from sitl.mavsim.plane import Demand
 
 
