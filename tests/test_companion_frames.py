@@ -90,3 +90,10 @@ def test_bad_origin_is_refused():
         LocalFrame(float("nan"), 0.0)
     with pytest.raises(ValueError, match="longitude"):
         LocalFrame(0.0, 200.0)
+
+
+@given(st.floats(allow_nan=False, allow_infinity=False))
+def test_any_finite_course_converts_to_a_sendable_heading(course):
+    """Found by the guard's property test: 3.1e306 rad once became NaN on the wire."""
+    deg = enu_rad_to_ned_deg(course)
+    assert math.isfinite(deg) and 0.0 <= deg < 360.0

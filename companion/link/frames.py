@@ -35,9 +35,11 @@ def enu_rad_to_ned_deg(course_rad: float) -> float:
     """An ENU course (rad CCW from east) as a NED course in degrees, in [0, 360).
 
     The result is strictly below 360 (ArduPlane DENIES 360 for 43002): a value that rounds
-    up to 360.0 is returned as 0.0.
+    up to 360.0 is returned as 0.0. The angle is wrapped in radians first, so any finite
+    input gives a finite course (degrees of a huge angle would overflow to inf, and
+    inf % 360 is NaN).
     """
-    deg = math.degrees(_HALF_PI - course_rad) % 360.0
+    deg = math.degrees(float(wrap_angle(_HALF_PI - course_rad))) % 360.0
     return 0.0 if deg >= 360.0 else deg
 
 
