@@ -17,6 +17,10 @@ import can
 from companion.config import SensorConfig, TransportConfig
 from companion.drivers.can_link import from_message, to_message
 
+# Half the 0.01 m / 0.01 m/s wire resolution, plus a float ulp: a value exactly halfway
+# between two counts (0.875 m) rounds to 0.88 and is then 0.005 + 1e-16 away.
+HALF_CENTI = 0.005 + 1e-9
+
 
 def unique_channel() -> str:
     """A fresh python-can virtual channel so parallel tests never hear each other."""

@@ -17,6 +17,7 @@ from companion.drivers.t79 import codec
 from companion.drivers.t79.driver import T79Driver
 from sitl.devices.t79_emulator import T79Emulator, TrueTarget
 from tests.can_helpers import (
+    HALF_CENTI,
     LoopbackBus,
     radar_sensor,
     take,
@@ -42,11 +43,11 @@ def _collect(driver: T79Driver, clock, seconds: float) -> list:
 
 
 def _assert_matches(scan, truth: list[TrueTarget]) -> None:
-    assert scan.ranges_m == pytest.approx([t.range_m for t in truth], abs=0.005)
+    assert scan.ranges_m == pytest.approx([t.range_m for t in truth], abs=HALF_CENTI)
     assert scan.bearings_rad == pytest.approx([t.azimuth_rad for t in truth],
                                               abs=math.radians(0.005) + 1e-12)
     assert scan.radial_speed_mps == pytest.approx([t.radial_speed_mps for t in truth],
-                                                  abs=0.005)
+                                                  abs=HALF_CENTI)
     assert list(scan.snr) == [t.snr for t in truth]
 
 

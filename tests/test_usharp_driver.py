@@ -16,7 +16,14 @@ from companion.drivers.capture import CaptureWriter, read_capture
 from companion.drivers.usharp import codec
 from companion.drivers.usharp.driver import UsharpDriver, UsharpTiming, snr_byte_to_db
 from sitl.devices.usharp_emulator import UsharpHubEmulator
-from tests.can_helpers import LoopbackBus, radar_sensor, take, unique_channel, virtual_bus
+from tests.can_helpers import (
+    HALF_CENTI,
+    LoopbackBus,
+    radar_sensor,
+    take,
+    unique_channel,
+    virtual_bus,
+)
 
 FAST = UsharpTiming(init_wait_s=0.0, led_wait_s=0.0)
 
@@ -41,7 +48,7 @@ def test_driver_reproduces_emulated_ranges_within_1cm(truth: dict[int, list[floa
     for sector in sectors:
         got = [r for r in cycle.returns if r.bearing_rad == codec.sector_bearing_rad(sector)]
         if truth[sector]:
-            assert [r.range_m for r in got] == pytest.approx(sorted(truth[sector]), abs=0.005)
+            assert [r.range_m for r in got] == pytest.approx(sorted(truth[sector]), abs=HALF_CENTI)
         else:
             assert [r.range_m for r in got] == [None]
     assert len(cycle.scan.ranges_m) == len(cycle.returns)
