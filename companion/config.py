@@ -19,6 +19,7 @@ from typing import Any, Literal
 
 import yaml
 
+from companion.errors import ConfigError
 from companion.fusion import noise
 
 SensorKind = Literal["laser", "lidar", "radar"]
@@ -30,20 +31,6 @@ FUSION_MODES: tuple[str, ...] = ("weighted", "sequential")
 HEAD_ON_SIDES: tuple[str, ...] = ("right", "left")
 SWIRL_SIDES: tuple[str, ...] = ("cpa", "goal")  # docs/avoidance.md "Swirl side"
 STEERING_MODES: tuple[str, ...] = ("heading", "attitude")  # docs/companion.md "Steering"
-
-
-class ConfigError(ValueError):
-    """A config value is missing, of the wrong type or out of its allowed range.
-
-    ``key`` is the dotted path (e.g. ``sensors[1].fov_deg``) so the message points at the
-    exact line an integrator must fix.
-    """
-
-    def __init__(self, key: str, value: object, allowed: str) -> None:
-        self.key = key
-        self.value = value
-        self.allowed = allowed
-        super().__init__(f"config key '{key}' = {value!r} is invalid: allowed {allowed}")
 
 
 @dataclass(frozen=True)

@@ -58,7 +58,7 @@ from companion.link.commands import (
     set_mode_message,
 )
 from companion.link.ego import EgoTracker, MissionPath, mission_path
-from companion.link.mission import MissionDownload
+from companion.link.mission import MissionDownload, expected_total, mission_item_key
 from companion.measurement import Return, Scan
 from companion.sensor_inbox import SensorInbox
 
@@ -118,6 +118,7 @@ class CompanionCore:
         self._home_request_t = -math.inf
         self._intervals_sent = False
         self._mission_done = 0
+        self._path_items: list[tuple[object, ...]] = []
         self._reasons: list[str] = ["no autopilot heartbeat"]
 
     # ------------------------------------------------------------------ inputs
@@ -228,19 +229,39 @@ class CompanionCore:
             out.append(mav.MAVLink_command_long_message(
                 *self.target, mav.MAV_CMD_REQUEST_MESSAGE, 0,
                 mav.MAVLINK_MSG_ID_HOME_POSITION, 0, 0, 0, 0, 0, 0))
-        total = self.ego.mission_total
-        have = None if self.mission.items is None else len(self.mission.items)
-        if not self.mission.active and (have is None or (total is not None and total != have)):
+        if not self.mission.active and self._mission_stale():
             out += self.mission.start(self.target, t)
         out += self.mission.poll(t)
         return out
 
+    def _mission_stale(self) -> bool:
+        """True when no mission is held or the autopilot announces another item count.
+
+        MISSION_CURRENT.total counts the mission *without* home (ArduPilot's
+        ``GCS_MAVLINK::send_mission_current`` sends ``num_commands() - 1``, as the MAVLink
+        message definition says), while the download's MISSION_COUNT includes item 0
+        (home). Comparing the two raw numbers re-downloaded the mission every poll on the
+        real firmware (docs/companion.md "Mission sync").
+        """
+        if self.mission.items is None:
+            return True
+        total = self.ego.mission_total
+        return total is not None and total != expected_total(len(self.mission.items))
+
     def _update_path(self) -> None:
-        """(Re)build the path after a completed download, once the origin is known."""
+        """(Re)build the path after a completed download, once the origin is known.
+
+        A download whose items equal the ones held changes nothing: the avoidance state
+        (waypoint index, frozen swirl sides) of an encounter in progress is kept.
+        """
         if (self.mission.completed == self._mission_done or self.ego.frame is None
                 or self.mission.items is None):
             return
         self._mission_done = self.mission.completed
+        items = [mission_item_key(m) for m in self.mission.items]
+        if self.path is not None and items == self._path_items:
+            return
+        self._path_items = items
         self.path = mission_path(self.mission.items, self.ego.frame)
         self.avoid = None if self.path is None else init_avoid_state(self.path.path, self.cfg)
 

@@ -10,9 +10,32 @@ socket, on the SITL's in-memory link, or in a unit test.
 
 from __future__ import annotations
 
+import struct
+
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 MISSION = mav.MAV_MISSION_TYPE_MISSION
+
+
+def expected_total(count: int) -> int:
+    """The MISSION_CURRENT.total an autopilot announces for a download of ``count`` items.
+
+    MAVLink's definition of the field excludes home when the autopilot stores it as item
+    0, and ArduPilot does (``GCS_MAVLINK::send_mission_current``: ``num_commands() - 1``).
+    So a downloaded mission of N items (home included) is announced as N - 1.
+    """
+    return max(count - 1, 0)
+
+
+def mission_item_key(item: mav.MAVLink_mission_item_int_message) -> tuple[object, ...]:
+    """What makes two mission items the same item: command, frame and every parameter.
+
+    The float parameters are compared by their wire bytes, so a NaN parameter (ArduPilot
+    sends NaN for "unchanged" yaw) equals itself.
+    """
+    floats = struct.pack("<5f", item.param1, item.param2, item.param3, item.param4, item.z)
+    return (int(item.seq), int(item.command), int(item.frame), int(item.x), int(item.y),
+            floats)
 
 
 class MissionDownload:

@@ -190,9 +190,12 @@ class TelemetryEncoder:
             round(state.throttle * 100.0), state.alt_m, state.climb_mps)
 
     def mission_current(self, state: AircraftState | None = None) -> mav.MAVLink_message:
+        # ArduPilot excludes home from total (GCS_MAVLINK::send_mission_current:
+        # num_commands() - 1), as the MAVLink definition of the field says.
         v = self.vehicle
         return mav.MAVLink_mission_current_message(
-            v.current_seq, len(v.mission), v.mission_state(), 1 if v.in_auto() else 0)
+            v.current_seq, max(len(v.mission) - 1, 0), v.mission_state(),
+            1 if v.in_auto() else 0)
 
     def _home_position(self, state: AircraftState) -> mav.MAVLink_message:
         h = self.vehicle.home
