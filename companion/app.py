@@ -8,14 +8,16 @@ decision; this module only owns time, I/O and scheduling:
   monotonic clock on arrival, to the loop (mavlink.md §3). Only the loop thread writes.
   Every outgoing message is checked for non-finite fields once more before it is encoded
   (``commands.all_finite``); one that fails is counted and dropped.
-- Drivers, from each sensor's ``transport``: LW20/C on ``serial`` (laser, or lidar = the
-  LW20 on its servo); radars on ``can`` by ``transport.protocol``: ``usharp`` (one hub
-  driver per sensor) or ``t79`` (one driver per bus for every T-79 on it). A driver that
-  fails (port absent, bus down) is logged and restarted after ``DRIVER_RETRY_S``; until
-  it delivers, the core's stale-sensor failsafe keeps the companion from engaging.
+- Drivers, looked up by each sensor's ``transport.protocol`` in the driver registry
+  (companion/drivers/base.py, docs/drivers.md): ``mmi``/``lwnx`` (the LW20/C on serial;
+  a lidar is the LW20 on its servo), ``usharp`` (one hub driver per sensor), ``t79`` (one
+  driver per bus for every T-79 on it). A stream that fails (port absent, bus down) is
+  logged and restarted after ``DRIVER_RETRY_S``; until it delivers, the core's
+  stale-sensor failsafe keeps the companion from engaging. Measurements keep their
+  driver's time stamp into fusion.
 - The guidance loop at ``guidance_rate_hz`` on the loop's monotonic clock (no drift: the
   next tick is scheduled from the previous one, and skipped ticks are counted).
-- Health: ``CompanionCore.health`` and the drivers' counters (``DriverStream.snapshot``)
+- Health: ``CompanionCore.health`` and the drivers' counters (``drivers.base.snapshot``)
   logged as one JSON line every ``HEALTH_PERIOD_S``.
 
 ``companion run --config FILE`` runs it until SIGINT/SIGTERM.
@@ -32,16 +34,24 @@ import signal
 import sys
 import threading
 import time
-from collections.abc import AsyncIterator, Callable
+from collections.abc import Callable, Hashable
 from typing import Any
 
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from companion.config import Config, ConfigError, SensorConfig, load_config
+from companion.config import (
+    CanTransport,
+    Config,
+    ConfigError,
+    SensorConfig,
+    SerialTransport,
+    load_config,
+)
 from companion.core import CompanionCore, check_supported
+from companion.drivers.base import BACKENDS, SensorDriver, lookup, snapshot
+from companion.errors import DriverConfigError
 from companion.link.commands import all_finite
-from companion.measurement import Return, Scan
 from companion.sensor_inbox import UnknownSensorError
 
 log = logging.getLogger("companion")
@@ -104,97 +114,68 @@ class MavlinkLink:
 
 # ---------------------------------------------------------------------------- drivers
 
-MeasurementStream = Callable[[], AsyncIterator[Return | Scan]]
+def build_drivers(cfg: Config) -> dict[str, SensorDriver]:
+    """One driver per device, looked up by ``transport.protocol`` (companion/drivers/base.py).
 
-
-class DriverStream:
-    """A device's measurement stream and its driver's health, for the health line.
-
-    One driver object for the app's life, so its counters (frames, malformed, rate,
-    reconnects) survive a stream restart and the health line shows the device as a
-    whole, not its latest attempt. Constructing a driver opens nothing (the transports
-    open on the first measurement), so building the streams is safe at start-up.
+    Sensors a backend shares (every T-79 of one CAN bus) get one driver, named
+    ``<protocol>@<interface>:<channel>``; every other driver is named by its sensor id. A
+    bad transport fails naming the key. Constructing a driver opens nothing (transports
+    open on the first measurement), so this is safe at start-up, and each driver lives for
+    the app's life, so its counters survive a restart of its stream.
     """
-
-    def __init__(self, measurements: MeasurementStream,
-                 snapshot: Callable[[float], dict[str, Any]]) -> None:
-        self._measurements = measurements
-        self.snapshot = snapshot
-
-    def __call__(self) -> AsyncIterator[Return | Scan]:
-        return self._measurements()
-
-
-def _lw20(sensor: SensorConfig) -> DriverStream:
-    from companion.drivers.lw20.driver import LW20Driver, LW20Settings
-
-    driver = LW20Driver(LW20Settings.from_sensor(sensor), clock=time.monotonic)
-    return DriverStream(driver.measurements, driver.health.snapshot)
-
-
-def _usharp(sensor: SensorConfig) -> DriverStream:
-    from companion.drivers.usharp.driver import UsharpDriver
-
-    driver = UsharpDriver(sensor)
-
-    async def stream() -> AsyncIterator[Return | Scan]:
-        async for cycle in driver.measurements():
-            yield cycle.scan
-    return DriverStream(stream, driver.health.snapshot)
-
-
-def _t79(sensors: list[SensorConfig]) -> DriverStream:
-    from companion.drivers.t79.driver import T79Driver
-
-    driver = T79Driver(sensors)
-
-    def snapshot(now: float) -> dict[str, Any]:
-        """The bus link's counters and each radar's, one T-79 driver owning the bus."""
-        return {"link": driver.link_health.snapshot(now),
-                **{f"radar{n}": h.snapshot(now) for n, h in driver.health.items()}}
-    return DriverStream(driver.measurements, snapshot)
-
-
-def build_drivers(cfg: Config) -> dict[str, DriverStream]:
-    """One measurement stream per device, from the transports; bad ones fail naming the key."""
-    streams: dict[str, DriverStream] = {}
-    t79_buses: dict[tuple[str, str], list[SensorConfig]] = {}
+    groups: dict[tuple[str, Hashable], list[SensorConfig]] = {}
     for i, s in enumerate(cfg.sensors):
         tr, key = s.transport, f"sensors[{i}].transport"
-        if s.kind in ("laser", "lidar"):
-            if tr.kind != "serial" or not tr.port:
-                raise ConfigError(f"{key}.kind", tr.kind,
-                                  "serial with a port (the LW20/C) for `companion run`")
-            streams[s.id] = _lw20(s)
-        else:
-            if tr.kind != "can":
-                raise ConfigError(f"{key}.kind", tr.kind, "can (a radar) for `companion run`")
-            if tr.protocol == "usharp":
-                streams[s.id] = _usharp(s)
-            elif tr.protocol == "t79":
-                t79_buses.setdefault((tr.interface, tr.channel), []).append(s)
-            else:
-                raise ConfigError(f"{key}.protocol", tr.protocol, "usharp or t79")
-    for (interface, channel), sensors in t79_buses.items():
-        streams[f"t79@{interface}:{channel}"] = _t79(sensors)
-    return streams
-
-
-async def _run_driver(name: str, stream: MeasurementStream, core: CompanionCore,
-                      loop: asyncio.AbstractEventLoop) -> None:
-    """Feed one device into the core forever; a failure is logged and the driver restarted."""
-    while True:
+        if tr is None:
+            raise ConfigError(f"{key}.kind", "none", "serial or can for `companion run`")
         try:
-            async for m in stream():
-                try:
-                    core.on_measurement(m, loop.time())
-                except UnknownSensorError as exc:
-                    log.warning("%s", exc)
-        except asyncio.CancelledError:
-            raise
-        except Exception as exc:  # a device problem must not stop the app
-            log.error("driver %s failed: %s; restarting in %.1f s", name, exc, DRIVER_RETRY_S)
-        await asyncio.sleep(DRIVER_RETRY_S)
+            backend = lookup(tr.protocol)
+        except DriverConfigError:
+            raise ConfigError(f"{key}.protocol", tr.protocol,
+                              "one of " + ", ".join(sorted(BACKENDS))) from None
+        if not isinstance(tr, backend.transport):
+            raise ConfigError(f"{key}.kind", type(tr).__name__,
+                              f"{backend.transport.__name__} for protocol {tr.protocol}")
+        if s.kind not in backend.kinds:
+            raise ConfigError(f"{key}.protocol", tr.protocol,
+                              f"a protocol for a {s.kind} (this one drives "
+                              + ", ".join(backend.kinds) + ")")
+        if isinstance(tr, SerialTransport) and not tr.port:
+            raise ConfigError(f"{key}.port", tr.port, "a serial device path")
+        groups.setdefault((tr.protocol, backend.group(s)), []).append(s)
+    drivers: dict[str, SensorDriver] = {}
+    for (protocol, group), sensors in groups.items():
+        tr = sensors[0].transport
+        name = sensors[0].id if group == sensors[0].id else (
+            f"{protocol}@{tr.interface}:{tr.channel}" if isinstance(tr, CanTransport)
+            else f"{protocol}@{group}")
+        drivers[name] = lookup(protocol).load()(sensors)
+    return drivers
+
+
+async def _run_driver(name: str, driver: SensorDriver, core: CompanionCore,
+                      loop: asyncio.AbstractEventLoop) -> None:
+    """Feed one device into the core forever; a failure is logged and the stream restarted.
+
+    Each measurement keeps its driver's stamp (``m.t``, ``time.monotonic()`` like
+    ``loop.time()``): the core gets the arrival time beside it only to bound it.
+    """
+    try:
+        while True:
+            try:
+                async for m in driver.measurements():
+                    try:
+                        core.on_measurement(m, loop.time())
+                    except UnknownSensorError as exc:
+                        log.warning("%s", exc)
+            except asyncio.CancelledError:
+                raise
+            except Exception as exc:  # a device problem must not stop the app
+                log.error("driver %s failed: %s; restarting in %.1f s", name, exc,
+                          DRIVER_RETRY_S)
+            await asyncio.sleep(DRIVER_RETRY_S)
+    finally:
+        await driver.aclose()
 
 
 # ---------------------------------------------------------------------------- the app
@@ -202,7 +183,7 @@ async def _run_driver(name: str, stream: MeasurementStream, core: CompanionCore,
 class CompanionApp:
     """Wires the link, the drivers and the core; ``run()`` until ``stop()``."""
 
-    def __init__(self, cfg: Config, drivers: dict[str, MeasurementStream] | None = None) -> None:
+    def __init__(self, cfg: Config, drivers: dict[str, SensorDriver] | None = None) -> None:
         check_supported(cfg)
         self.cfg = cfg
         self.core = CompanionCore(cfg)
@@ -251,10 +232,8 @@ class CompanionApp:
             link.close()
 
     def health(self, now: float) -> dict[str, Any]:
-        # the loop's clock is time.monotonic, the drivers' clock too; injected test streams
-        # that are plain callables have no health of their own
-        drivers = {name: s.snapshot(now) for name, s in self.drivers.items()
-                   if isinstance(s, DriverStream)}
+        # the loop's clock is time.monotonic, the drivers' clock too
+        drivers = {name: snapshot(d, now) for name, d in self.drivers.items()}
         return {**self.core.health(now), "loop_overruns": self.overruns, "drivers": drivers}
 
 

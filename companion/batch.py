@@ -44,7 +44,9 @@ class SensorFrameBatch:
     ``ranges`` (B, N): NaN = no return. ``bearings`` (N,) or (B, N), radians CCW from the
     sensor boresight. ``fresh`` (B,) marks lanes where this sensor produced a new look this
     step (sensors run at their own rates). ``mount_yaw`` is from the layout, per lane (B,)
-    because the optimiser batches different layouts.
+    because the optimiser batches different layouts. ``t`` is when the look was measured
+    (s, the shell's monotonic clock, from the driver's ``Return.t``/``Scan.t``); None (the
+    simulators) means at the step's own time.
     """
 
     kind: str  # "laser" | "lidar" | "radar"
@@ -55,6 +57,7 @@ class SensorFrameBatch:
     sigma_r: float
     sigma_a: float
     fresh: np.ndarray  # (B,) bool
+    t: float | None = None
 
 
 @dataclass(frozen=True)

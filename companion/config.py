@@ -13,7 +13,7 @@ project proposals); see ``docs/configuration.md`` for the table.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any, Literal
 
@@ -45,7 +45,9 @@ class Airframe:
 
 @dataclass(frozen=True)
 class TransportConfig:
-    """Where a real device is plugged in. Unused by the fast-time simulator.
+    """The YAML keys of ``sensors[i].transport`` (parsed into a typed ``Transport`` below).
+
+    Where a real device is plugged in. Unused by the fast-time simulator.
 
     ``kind`` is ``serial`` (``port``, ``baud``) or ``can`` (``interface`` as python-can
     names it: socketcan, slcan, virtual; ``channel``; ``bitrate``).
@@ -63,6 +65,30 @@ class TransportConfig:
 
 
 @dataclass(frozen=True)
+class SerialTransport:
+    """A serial device (the LW20/C): ``protocol`` picks the driver in the registry."""
+
+    port: str
+    baud: int = 115200
+    protocol: Literal["mmi", "lwnx"] = "mmi"
+
+
+@dataclass(frozen=True)
+class CanTransport:
+    """A CAN radar: ``protocol`` picks the driver; ``interface`` as python-can names it."""
+
+    protocol: Literal["usharp", "t79"]
+    interface: str = "socketcan"
+    channel: str = "can0"
+    bitrate: int = 500000
+    radar_id: int = 0
+    azimuth_sign: int = -1
+
+
+Transport = SerialTransport | CanTransport
+
+
+@dataclass(frozen=True)
 class SensorConfig:
     """One sensor of the layout. ``mount_yaw_rad`` is CCW from the nose (ENU-style)."""
 
@@ -75,7 +101,7 @@ class SensorConfig:
     rate_hz: float = 388.0
     angular_step_rad: float = math.radians(0.5)
     angular_accuracy_rad: float | None = None  # None: derive from accuracy at half range
-    transport: TransportConfig = field(default_factory=TransportConfig)
+    transport: Transport | None = None
 
     @property
     def sigma_range_m(self) -> float:
@@ -298,7 +324,7 @@ _SENSOR_DEFAULTS: dict[str, dict[str, float]] = {
 }
 
 
-def _transport(key: str, raw: object) -> TransportConfig:
+def _transport(key: str, raw: object) -> Transport | None:
     data = dict(_mapping(key, raw))
     known = {f.name for f in fields(TransportConfig)}
     kwargs: dict[str, Any] = {}
@@ -315,9 +341,19 @@ def _transport(key: str, raw: object) -> TransportConfig:
             if not isinstance(v, str):
                 raise ConfigError(f"{key}.{k}", v, "a string")
             kwargs[k] = v
-    if kwargs.get("kind", "none") not in ("none", "serial", "can"):
-        raise ConfigError(f"{key}.kind", kwargs["kind"], "one of none, serial, can")
-    return TransportConfig(**kwargs)
+    kind = kwargs.pop("kind", "none")
+    if kind not in ("none", "serial", "can"):
+        raise ConfigError(f"{key}.kind", kind, "one of none, serial, can")
+    if kind == "none":
+        return None
+    typed: type[SerialTransport] | type[CanTransport] = (
+        SerialTransport if kind == "serial" else CanTransport)
+    names = {f.name for f in fields(typed)}
+    protocols = ("mmi", "lwnx") if kind == "serial" else ("usharp", "t79")
+    given = kwargs.get("protocol") or ("mmi" if kind == "serial" else None)
+    kwargs["protocol"] = _choice(f"{key}.protocol", given, protocols)
+    kwargs.setdefault("port", "")
+    return typed(**{k: v for k, v in kwargs.items() if k in names})
 
 
 def _sensor(key: str, raw: object, seen: set[str]) -> SensorConfig:
@@ -404,8 +440,9 @@ def dump_config(cfg: Config) -> dict[str, Any]:
     sensors = []
     for s in cfg.sensors:
         d = {"id": s.id, "kind": s.kind, **section(s, _SENSOR)}
-        if s.transport != TransportConfig():
-            d["transport"] = {f.name: getattr(s.transport, f.name) for f in fields(TransportConfig)}
+        if s.transport is not None:
+            d["transport"] = {"kind": "serial" if isinstance(s.transport, SerialTransport)
+                              else "can", **asdict(s.transport)}
         sensors.append(d)
     return {
         "airframe": section(cfg.airframe, _AIRFRAME),

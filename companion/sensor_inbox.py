@@ -13,7 +13,10 @@ to ``RADAR_WIDTH`` targets (the nearest are kept if there are more, counted in
 σ: a measurement's own σ (e.g. a µSharp sector's bearing σ from its width) wins over
 the layout's, which is only the fallback when a driver reports none.
 
-The inbox also knows each sensor's age for the stale-sensor failsafe.
+Time: each frame keeps its measurement's own ``t`` (the driver's ``time.monotonic()``
+stamp, the same clock as the app loop's ``loop.time()``), so fusion predicts each look to
+when it was measured, not to when it arrived (companion/fusion/pipeline.py). The age for
+the stale-sensor failsafe is from that time too: a late look is as old as its data.
 """
 
 from __future__ import annotations
@@ -25,12 +28,13 @@ import numpy as np
 
 from companion.batch import SensorFrameBatch
 from companion.config import Config, SensorConfig
+from companion.errors import DriverError
 from companion.measurement import Return, Scan
 
 RADAR_WIDTH = 16
 
 
-class UnknownSensorError(KeyError):
+class UnknownSensorError(DriverError, KeyError):
     """A measurement names a sensor id that is not in the layout."""
 
 
@@ -68,7 +72,11 @@ class SensorInbox:
                                      f"the layout ({', '.join(self._slots) or 'none'})") from None
 
     def put(self, m: Return | Scan, t: float) -> None:
-        """A driver's measurement, received at ``t`` (the shell's monotonic clock)."""
+        """A driver's measurement, arriving at ``t`` (the shell's monotonic clock).
+
+        The look is kept at its own ``m.t``; a stamp later than its arrival (a driver on
+        another clock) is clamped to ``t``, so no look is ever fresher than its arrival.
+        """
         slot = self._slot(m.sensor_id)
         cfg = slot.cfg
         if isinstance(m, Return):
@@ -83,8 +91,9 @@ class SensorInbox:
         elif cfg.kind == "laser" and ranges.size != 1:
             ranges, bearings = ranges[-1:], bearings[-1:]  # a laser look is one beam
         slot.width = ranges.size
+        t_meas = min(m.t, t) if math.isfinite(m.t) else t
         self._store(slot, ranges, bearings, _sigma(sig_r, cfg.sigma_range_m),
-                    _sigma(sig_a, cfg.sigma_bearing_rad), t)
+                    _sigma(sig_a, cfg.sigma_bearing_rad), t, stamp=t_meas)
 
     def put_frame(self, frame: SensorFrameBatch, t: float) -> None:
         """A ready batch-1 frame (the SITL's simulated sensors), received at ``t``."""
@@ -113,14 +122,15 @@ class SensorInbox:
         return out_r, out_b
 
     def _store(self, slot: _Slot, ranges: np.ndarray, bearings: np.ndarray, sig_r: float,
-               sig_a: float, t: float) -> None:
+               sig_a: float, t: float, stamp: float | None = None) -> None:
+        """Keep the look; ``stamp`` is its measurement time (None: a simulator's frame)."""
         r = np.where(np.isfinite(ranges) & (ranges >= 0.0), ranges, np.nan)
         b = np.where(np.isfinite(bearings), bearings, 0.0)
         slot.latest = SensorFrameBatch(
             kind=slot.cfg.kind, sensor_index=slot.index, ranges=r[None, :].astype(float),
             bearings=b.astype(float), mount_yaw=np.array([slot.cfg.mount_yaw_rad]),
-            sigma_r=sig_r, sigma_a=sig_a, fresh=np.ones(1, dtype=bool))
-        slot.received_t = t
+            sigma_r=sig_r, sigma_a=sig_a, fresh=np.ones(1, dtype=bool), t=stamp)
+        slot.received_t = t if stamp is None else stamp
         self.received += 1
 
     def frames(self) -> list[SensorFrameBatch]:
@@ -140,5 +150,5 @@ class SensorInbox:
         return out
 
     def ages(self, t: float) -> dict[str, float]:
-        """Seconds since each sensor's last look (inf if never)."""
+        """Seconds since each sensor's last look was measured (inf if never)."""
         return {sid: t - s.received_t for sid, s in self._slots.items()}

@@ -14,7 +14,7 @@ from contextlib import contextmanager
 
 import can
 
-from companion.config import SensorConfig, TransportConfig
+from companion.config import CanTransport, SensorConfig
 from companion.drivers.can_link import from_message, to_message
 
 # Half the 0.01 m / 0.01 m/s wire resolution, plus a float ulp: a value exactly halfway
@@ -29,11 +29,11 @@ def unique_channel() -> str:
 
 def radar_sensor(sid: str = "radar0", *, channel: str = "unused", interface: str = "virtual",
                  radar_id: int = 0, rate_hz: float = 50.0, range_m: float = 120.0,
-                 azimuth_sign: int = -1) -> SensorConfig:
+                 azimuth_sign: int = -1, protocol: str = "usharp") -> SensorConfig:
     return SensorConfig(id=sid, kind="radar", rate_hz=rate_hz, range_m=range_m,
-                        transport=TransportConfig(kind="can", interface=interface,
-                                                  channel=channel, radar_id=radar_id,
-                                                  azimuth_sign=azimuth_sign))
+                        transport=CanTransport(protocol=protocol,  # type: ignore[arg-type]
+                                               interface=interface, channel=channel,
+                                               radar_id=radar_id, azimuth_sign=azimuth_sign))
 
 
 @contextmanager

@@ -5,11 +5,14 @@ from __future__ import annotations
 import asyncio
 import socket
 import threading
+import time
 
 import pytest
 
 from companion.app import CompanionApp, MavlinkLink
 from companion.config import parse_config
+from companion.drivers.base import AsyncClosing
+from companion.drivers.health import DriverHealth
 from companion.measurement import Return
 from sitl.mavsim.harness import Sitl, SitlConfig
 from tests.companion_sitl import north_mission
@@ -21,12 +24,26 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-async def _open_sky():
+class OpenSky(AsyncClosing):
     """A laser that sees nothing (no return every 20 ms), through the app's driver path."""
-    loop = asyncio.get_running_loop()
-    while True:
-        await asyncio.sleep(0.02)
-        yield Return("lw20", loop.time(), None, sigma_range_m=0.07)
+
+    def __init__(self) -> None:
+        self.counters = DriverHealth()
+        self.closed = False
+
+    @property
+    def health(self) -> dict[str, DriverHealth]:
+        return {"lw20": self.counters}
+
+    async def measurements(self):
+        while True:
+            await asyncio.sleep(0.02)
+            t = time.monotonic()
+            self.counters.mark_frame(t)
+            yield Return("lw20", t, None, sigma_range_m=0.07)
+
+    async def aclose(self) -> None:
+        self.closed = True
 
 
 @pytest.mark.slow
@@ -38,7 +55,8 @@ def test_app_links_up_downloads_the_mission_and_tracks_ego_over_udp():
     sitl.add_udp("companion", f"udp:127.0.0.1:{port}")
     stop = threading.Event()
     flyer = threading.Thread(target=sitl.run_realtime, args=(stop.is_set, 2.0), daemon=True)
-    app = CompanionApp(cfg, drivers={"lw20": _open_sky})
+    sky = OpenSky()
+    app = CompanionApp(cfg, drivers={"lw20": sky})
     link = MavlinkLink(cfg.mavlink.endpoint, 1, 191)
 
     async def main() -> dict:
@@ -63,3 +81,5 @@ def test_app_links_up_downloads_the_mission_and_tracks_ego_over_udp():
     assert link.sent > 5 and link.blocked == 0
     # our 10 Hz position request reached the autopilot (default is 5 Hz)
     assert health["acks_accepted"] >= 2
+    assert health["drivers"]["lw20"]["lw20"]["frames"] > 50  # the contract's health line
+    assert sky.closed  # stopping the app closed its driver

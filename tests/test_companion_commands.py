@@ -15,6 +15,7 @@ from companion.app import build_drivers
 from companion.batch import EgoBatch, Guidance
 from companion.config import ConfigError, parse_config
 from companion.core import CompanionCore
+from companion.drivers.base import snapshot
 from companion.link.commands import (
     ROLL_ONLY_MASK,
     AckBook,
@@ -150,13 +151,14 @@ def test_px4_and_transportless_sensors_are_refused_at_start():
         {"id": "b", "kind": "radar", "transport": {"kind": "can", "protocol": "t79",
                                                    "radar_id": 1}}]}))
     assert sorted(streams) == ["l", "t79@socketcan:can0"]  # both T-79s share one bus driver
-    # every device reports health before anything is opened: the laser as one driver, the
-    # shared T-79 bus as its link plus one entry per radar id
-    assert streams["l"].snapshot(0.0)["frames"] == 0
-    assert sorted(streams["t79@socketcan:can0"].snapshot(0.0)) == ["link", "radar0", "radar1"]
+    # every device reports health before anything is opened, in the one shape of the
+    # driver contract: {name: counters}, the laser by its id, the shared T-79 bus as its
+    # link plus one entry per radar's sensor id
+    assert snapshot(streams["l"], 0.0)["l"]["frames"] == 0
+    assert sorted(snapshot(streams["t79@socketcan:can0"], 0.0)) == ["a", "b", "link"]
     usharp = build_drivers(parse_config({"sensors": [
         {"id": "u", "kind": "radar", "transport": {"kind": "can", "protocol": "usharp"}}]}))
-    assert usharp["u"].snapshot(0.0)["malformed"] == 0
+    assert snapshot(usharp["u"], 0.0)["u"]["malformed"] == 0
 
 
 def test_companion_run_refuses_px4_naming_the_key(tmp_path, capsys):

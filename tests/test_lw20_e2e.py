@@ -108,7 +108,7 @@ def test_driver_reproduces_emulated_ranges(emulator: LW20PtyEmulator, link: Path
     got = asyncio.run(collect(driver, enough(40)))
     assert_reproduces(got, emulator.device.sent)
     assert driver.product and driver.product.startswith("LW20")
-    h = driver.health
+    h = driver.health["lw20"]
     assert h.malformed == 0 and h.reconnects == 0 and h.frames >= 40
     assert h.no_return >= 5  # both the None and the beyond-range samples
     if mode in ("stream", "poll"):
@@ -156,7 +156,7 @@ def test_garbage_between_frames_is_skipped_and_counted(link: Path, protocol: str
         assert_reproduces(got, device.sent, minimum=60)
         assert device.garbage_sent >= 14
         # every injected run is counted once; the last one may still be in flight
-        assert device.garbage_sent - 1 <= driver.health.malformed <= device.garbage_sent
+        assert device.garbage_sent - 1 <= driver.health["lw20"].malformed <= device.garbage_sent
 
 
 def test_unplug_and_replug_recovers_without_restart(emulator: LW20PtyEmulator,
@@ -176,7 +176,7 @@ def test_unplug_and_replug_recovers_without_restart(emulator: LW20PtyEmulator,
 
     got = asyncio.run(collect(driver, lambda g: "got" in marks and len(g) >= marks["got"] + 30,
                               during=unplug_then_replug))
-    assert driver.health.reconnects >= 1
+    assert driver.health["lw20"].reconnects >= 1
     assert_reproduces(got[marks["got"]:], emulator.device.sent[marks["sent"]:])
 
 
@@ -190,7 +190,7 @@ def test_silence_triggers_reinitialisation(emulator: LW20PtyEmulator, link: Path
             marks["t"] = time.monotonic()
 
     got = asyncio.run(collect(driver, enough(60), during=reboot))
-    assert driver.health.reconnects >= 1
+    assert driver.health["lw20"].reconnects >= 1
     assert emulator.device.state == "mmi" and emulator.device.streams
     t0 = marks["t"]
     assert not [m for m in got if t0 + 0.05 < m.t < t0 + 0.5]  # silent until re-initialised
@@ -214,7 +214,7 @@ def test_capture_then_replay_gives_the_same_measurements(emulator: LW20PtyEmulat
     replayed = asyncio.run(collect(again, lambda _g: False))  # runs to the end of the capture
     assert len(replayed) >= len(original)
     assert replayed[: len(original)] == original
-    assert again.health.frames == len(replayed)
+    assert again.health["lw20"].frames == len(replayed)
 
 
 def test_probe_cli_prints_readings_and_health(emulator: LW20PtyEmulator, link: Path,

@@ -13,7 +13,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from companion.config import SensorConfig, TransportConfig
+from companion.config import SensorConfig, SerialTransport
 from companion.drivers.capture import (
     CaptureError,
     CaptureRecord,
@@ -177,7 +177,7 @@ def test_driver_decodes_a_recording_with_garbage_and_no_returns() -> None:
                    Return("lw20", 3.0, None, sigma_range_m=0.07),
                    Return("lw20", 4.0, None, sigma_range_m=0.07),
                    Return("lw20", 5.0, 55.5, sigma_range_m=0.07)]
-    snap = driver.health.snapshot(5.0)
+    snap = driver.health["lw20"].snapshot(5.0)
     assert (snap["frames"], snap["malformed"], snap["no_return"], snap["out_of_range"]) == \
         (5, 2, 2, 1)
     assert replay.written[0] == mmi.SELECT_SERIAL  # the start-up ran against the replay
@@ -192,13 +192,12 @@ def test_driver_decodes_lwnx_distance_packets() -> None:
     driver = LW20Driver(_settings(protocol="lwnx"), clock=replay.clock, opener=replay.open)
     got = asyncio.run(_replay(driver))
     assert [m.range_m for m in got] == [12.34, None, None, 90.0]
-    assert driver.health.malformed == 1  # the cmd 44 packet too short for the mask
+    assert driver.health["lw20"].malformed == 1  # the cmd 44 packet too short for the mask
 
 
 def test_settings_from_sensor_and_bad_settings() -> None:
     sensor = SensorConfig(id="nose", kind="lidar", range_m=80.0, fov_rad=math.radians(60),
-                          rate_hz=97.0, transport=TransportConfig(kind="serial", port="/dev/x",
-                                                                  protocol="mmi"))
+                          rate_hz=97.0, transport=SerialTransport(port="/dev/x", protocol="mmi"))
     s = LW20Settings.from_sensor(sensor)
     assert (s.sensor_id, s.port, s.mmi_mode, s.max_range_m) == ("nose", "/dev/x", "scan", 80.0)
     assert (s.scan_low_deg, s.scan_high_deg) == pytest.approx((-30.0, 30.0))

@@ -32,7 +32,7 @@ true_targets = st.lists(st.builds(
 
 
 def _sensors(*ids: int, **kw) -> list:
-    return [radar_sensor(f"t79-{n}", radar_id=n, **kw) for n in ids]
+    return [radar_sensor(f"t79-{n}", radar_id=n, protocol="t79", **kw) for n in ids]
 
 
 def _collect(driver: T79Driver, clock, seconds: float) -> list:
@@ -119,7 +119,7 @@ def test_missing_eof_scan_is_discarded_not_merged() -> None:
     assert len(scans) >= 4
     for s in scans:
         _assert_matches(s, truth)  # never 4 targets: a lost EOF does not merge two scans
-    assert driver.health[0].dropped == 2 * sum(1 for n in range(1, bus.devices[0].n, 2))
+    assert driver.health["t79-0"].dropped == 2 * sum(1 for n in range(1, bus.devices[0].n, 2))
 
 
 def test_garbage_is_counted_per_radar_and_ack_ignored_by_scans() -> None:
@@ -136,8 +136,8 @@ def test_garbage_is_counted_per_radar_and_ack_ignored_by_scans() -> None:
         to_message(CanFrame(0x4A5, bytes(8))),  # radar 5 is not configured: ignored
     ])
     scans = _collect(driver, bus.clock, 0.3)
-    assert driver.health[0].malformed == 1
-    assert driver.link_health.malformed == 2
+    assert driver.health["t79-0"].malformed == 1
+    assert driver.health["link"].malformed == 2
     assert driver.acks == 2
     assert len(scans) >= 4
     for s in scans:
@@ -153,7 +153,7 @@ def test_range_validation() -> None:
               codec.encode_eof(0)]
     scans = [s for f in frames for s in driver.handle(f)]
     assert [list(s.ranges_m) for s in scans] == [[12.34]]
-    h = driver.health[0]
+    h = driver.health["t79-0"]
     assert (h.malformed, h.out_of_range) == (1, 2)  # -1 m is nonsense; 0.2 m and 60 m are out
 
 
@@ -161,7 +161,7 @@ def test_empty_scan_counts_no_return() -> None:
     driver = T79Driver(_sensors(0), bus=LoopbackBus())
     scans = driver.handle(codec.encode_sof(0)) + driver.handle(codec.encode_eof(0))
     assert len(scans) == 1 and scans[0].ranges_m.size == 0
-    assert driver.health[0].no_return == 1
+    assert driver.health["t79-0"].no_return == 1
 
 
 def test_tracked_stream_is_requested_and_used() -> None:
@@ -186,7 +186,7 @@ def test_silent_radar_is_restarted() -> None:
     emu.mask = None  # the radar reset and stopped streaming
     assert _collect(driver, bus.clock, 0.4) == []
     assert _collect(driver, bus.clock, 0.6)  # start re-sent after 0.5 s of silence
-    assert driver.health[0].reconnects == 1
+    assert driver.health["t79-0"].reconnects == 1
 
 
 def test_capture_replays_through_the_same_driver(tmp_path) -> None:

@@ -15,7 +15,8 @@ def test_two_t79s_over_slcan_pty_across_processes() -> None:
     with slcan_emulator_process("t79", "--radar-id", "0", "--radar-id", "1",
                                 "--target", "0:15.2:-10:-3.5", "--target", "1:30.01:12.5:2",
                                 "--target", "1:4:-59.99:-0.01") as path:
-        sensors = [radar_sensor(f"t{n}", interface="slcan", channel=path, radar_id=n)
+        sensors = [radar_sensor(f"t{n}", interface="slcan", channel=path, radar_id=n,
+                                protocol="t79")
                    for n in (0, 1)]
         driver = T79Driver(sensors, bus_kwargs={"sleep_after_open": 0.0})
         driver.open()
@@ -35,4 +36,4 @@ def test_two_t79s_over_slcan_pty_across_processes() -> None:
             assert list(s.ranges_m) == pytest.approx(r, abs=1e-9)
             assert [math.degrees(b) for b in s.bearings_rad] == pytest.approx(az, abs=1e-9)
             assert list(s.radial_speed_mps) == pytest.approx(v, abs=1e-9)
-    assert driver.link_health.malformed == 0
+    assert driver.health["link"].malformed == 0

@@ -15,6 +15,7 @@ from companion.drivers.can_replay import ReplayBus
 from companion.drivers.capture import CaptureWriter, read_capture
 from companion.drivers.usharp import codec
 from companion.drivers.usharp.driver import UsharpDriver, UsharpTiming, snr_byte_to_db
+from companion.measurement import Scan
 from sitl.devices.usharp_emulator import UsharpHubEmulator
 from tests.can_helpers import (
     HALF_CENTI,
@@ -52,7 +53,7 @@ def test_driver_reproduces_emulated_ranges_within_1cm(truth: dict[int, list[floa
         else:
             assert [r.range_m for r in got] == [None]
     assert len(cycle.scan.ranges_m) == len(cycle.returns)
-    assert driver.health.no_return == sum(not v for v in truth.values())
+    assert driver.health["radar0"].no_return == sum(not v for v in truth.values())
 
 
 def test_virtual_bus_end_to_end_with_handshake() -> None:
@@ -78,7 +79,7 @@ def test_virtual_bus_end_to_end_with_handshake() -> None:
     assert [f.arbitration_id for f in hub.received][:4] == [
         codec.Command.INIT, codec.Command.CHECK_LED, codec.Command.REQ_STATE,
         codec.Command.REQ_DATA]
-    assert driver.health.frames == 1 + 3 * 4 and driver.health.malformed == 0
+    assert driver.health["radar0"].frames == 1 + 3 * 4 and driver.health["radar0"].malformed == 0
 
 
 def test_led_wait_is_honoured_and_configurable() -> None:
@@ -117,7 +118,8 @@ def test_garbage_frames_are_counted_and_skipped() -> None:
         finally:
             driver.close()
             hub.stop()
-    assert driver.health.malformed == 4  # the foreign 0x123 frame is not ours, not malformed
+    # the foreign 0x123 frame is not ours, not malformed
+    assert driver.health["radar0"].malformed == 4
     assert all([r.range_m for r in c.returns] == [10.0] for c in cycles)
 
 
@@ -126,7 +128,7 @@ def test_absent_radar_emits_nothing_and_unpolled_sector_is_recorded() -> None:
     cycle = driver.poll()
     assert [r.range_m for r in cycle.returns] == [5.0]  # sector 1 has no radar: no data
     assert cycle.scan.meta["sectors_missing"] == 1.0
-    assert driver.unexpected_sectors == {4} and driver.health.dropped == 2
+    assert driver.unexpected_sectors == {4} and driver.health["radar0"].dropped == 2
 
 
 def test_out_of_range_distance_becomes_no_return() -> None:
@@ -134,7 +136,7 @@ def test_out_of_range_distance_becomes_no_return() -> None:
     cycle = driver.poll()
     assert [r.range_m for r in cycle.returns] == [None]
     assert math.isnan(cycle.scan.ranges_m[0])
-    assert driver.health.out_of_range == 1 and driver.health.no_return == 1
+    assert driver.health["radar0"].out_of_range == 1 and driver.health["radar0"].no_return == 1
 
 
 def test_no_frame_fill_0xffff_is_no_return() -> None:
@@ -190,8 +192,8 @@ def test_run_loop_survives_a_failing_transport() -> None:
     driver.link.reopen_delay_s = 0.0
     seen: list = []
     driver.run(seen.append, stop=lambda: len(seen) >= 4, initialise=False)
-    assert driver.health.reconnects == 2
-    assert [r.range_m for r in seen[-1].returns] == [9.0]
+    assert driver.health["radar0"].reconnects == 2
+    assert list(seen[-1].ranges_m) == [9.0]
 
 
 def test_async_measurements_for_the_asyncio_shell() -> None:
@@ -201,8 +203,9 @@ def test_async_measurements_for_the_asyncio_shell() -> None:
         hub = UsharpHubEmulator(hub_bus, lambda t: {0: [4.2]}, present=[0]).start()
         try:
             driver = UsharpDriver(radar_sensor(channel=ch, rate_hz=10.0), timing=FAST)
-            cycles = take(driver.measurements(), 3)
+            scans = take(driver.measurements(), 3)
         finally:
             hub.stop()
-    assert [[r.range_m for r in c.returns] for c in cycles] == [[4.2]] * 3
+    assert [list(s.ranges_m) for s in scans] == [[4.2]] * 3
+    assert all(isinstance(s, Scan) and s.sensor_id == "radar0" for s in scans)
     assert driver.link.bus is None  # leaving the loop stopped the worker and closed the bus

@@ -42,7 +42,7 @@ def test_slcan_pty_in_process() -> None:
     for c in cycles[1:]:
         assert [r.range_m for r in c.returns] == [12.34, 20.0, 0.57]
     assert driver.state_codes == (1, 0, 1, 0, 0, 0, 0, 0)
-    assert driver.health.malformed == 0
+    assert driver.health["radar0"].malformed == 0
 
 
 @pytest.mark.slow

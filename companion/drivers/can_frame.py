@@ -9,12 +9,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from companion.errors import ProtocolError
+
 STANDARD_ID_MAX = 0x7FF
 EXTENDED_ID_MAX = 0x1FFFFFFF
 MAX_DLC = 8  # classic CAN 2.0: both radars speak it, CAN FD is out of scope
 
 
-class CanFrameError(ValueError):
+class CanFrameError(ProtocolError):
     """A frame is not valid classic CAN, or not valid for the protocol decoding it.
 
     Each radar codec raises a subclass, so a driver counts it as malformed and a fuzzer can

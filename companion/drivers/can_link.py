@@ -14,20 +14,21 @@ import contextlib
 import threading
 import time
 from collections.abc import AsyncIterator, Callable
-from typing import Any, Protocol, TypeVar
+from typing import Any, Protocol
 
 import can
 
-from companion.config import TransportConfig
+from companion.config import CanTransport
+from companion.drivers.base import AsyncClosing
 from companion.drivers.can_frame import CanFrame, CanFrameError
 from companion.drivers.health import DriverHealth
+from companion.errors import DriverError
 
 INTERFACES = ("socketcan", "slcan", "virtual")
-T = TypeVar("T")
 _END = object()
 
 
-class CanTransportError(RuntimeError):
+class CanTransportError(DriverError, RuntimeError):
     """The CAN interface could not be opened; the message names interface and channel."""
 
 
@@ -45,8 +46,8 @@ def parse_can_spec(spec: str) -> tuple[str, str]:
     return interface, channel
 
 
-def open_bus(transport: TransportConfig, **kwargs: Any) -> can.BusABC:
-    """Open the bus a ``TransportConfig`` names; extra kwargs go to python-can.
+def open_bus(transport: CanTransport, **kwargs: Any) -> can.BusABC:
+    """Open the bus a ``CanTransport`` names; extra kwargs go to python-can.
 
     The bitrate is passed to slcan (it sets the adapter, ``S6`` = 500k). SocketCAN takes
     its bitrate from the kernel (``ip link set can0 type can bitrate 500000``) and the
@@ -169,28 +170,48 @@ class CanLink:
             bus.shutdown()
 
 
-async def run_in_thread(run: Callable[[Callable[[T], None], Callable[[], bool]], None]
-                        ) -> AsyncIterator[T]:
-    """The asyncio shell's view of a blocking driver loop ``run(sink, stop)``.
+class ThreadedCanDriver(AsyncClosing):
+    """The driver contract (companion/drivers/base.py) around a blocking ``run(sink, stop)``.
 
-    WHY a thread: python-can's ``recv`` blocks (and the virtual bus has no file descriptor
-    to hand to the event loop), so the loop runs in a worker thread and its items cross
-    to the event loop through a queue. Leaving the ``async for`` stops the loop.
+    WHY a worker thread: python-can's ``recv`` blocks (and the virtual bus has no file
+    descriptor to hand to the event loop), so the driver loop runs in a worker thread and
+    its items cross to the event loop through a queue. Leaving the ``async for`` or
+    ``aclose()`` stops the loop; the loop's own ``finally`` closes the bus, and ``aclose``
+    closes it too if the driver was only opened (``open()``) and never iterated.
     """
-    loop = asyncio.get_running_loop()
-    queue: asyncio.Queue[Any] = asyncio.Queue()
-    stopping = threading.Event()
 
-    def sink(item: T) -> None:
-        loop.call_soon_threadsafe(queue.put_nowait, item)
+    _stopping: threading.Event | None = None
+    _worker: asyncio.Future[None] | None = None
 
-    done = loop.run_in_executor(None, run, sink, stopping.is_set)
-    done.add_done_callback(lambda _f: queue.put_nowait(_END))
-    try:
-        while (item := await queue.get()) is not _END:
-            yield item
-        done.result()  # re-raise a programming error from the loop
-    finally:
-        stopping.set()
-        with contextlib.suppress(Exception):
-            await done
+    def run(self, sink: Callable[[Any], None], stop: Callable[[], bool]) -> None:
+        raise NotImplementedError  # pragma: no cover - each CAN driver has its loop
+
+    def close(self) -> None:
+        raise NotImplementedError  # pragma: no cover
+
+    async def measurements(self) -> AsyncIterator[Any]:
+        loop = asyncio.get_running_loop()
+        queue: asyncio.Queue[Any] = asyncio.Queue()
+        stopping = self._stopping = threading.Event()
+
+        def sink(item: Any) -> None:
+            loop.call_soon_threadsafe(queue.put_nowait, item)
+
+        done = self._worker = loop.run_in_executor(None, self.run, sink, stopping.is_set)
+        done.add_done_callback(lambda _f: queue.put_nowait(_END))
+        try:
+            while (item := await queue.get()) is not _END:
+                yield item
+            done.result()  # re-raise a programming error from the loop
+        finally:
+            stopping.set()
+            with contextlib.suppress(Exception):
+                await done
+
+    async def aclose(self) -> None:
+        if self._stopping is not None:
+            self._stopping.set()
+        if self._worker is not None:
+            with contextlib.suppress(Exception):
+                await self._worker
+        self.close()

@@ -23,11 +23,12 @@ from typing import IO, Any, Literal
 import can
 
 from companion.drivers.serial_link import LinkExhaustedError
+from companion.errors import ProtocolError
 
 Direction = Literal["rx", "tx"]
 
 
-class CaptureError(ValueError):
+class CaptureError(ProtocolError):
     """A capture file line is not a valid record; the message names file and line."""
 
 

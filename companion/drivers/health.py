@@ -20,6 +20,8 @@ from __future__ import annotations
 from collections import deque
 from dataclasses import dataclass, field
 
+from companion.errors import DriverConfigError
+
 
 @dataclass
 class DriverHealth:
@@ -37,7 +39,7 @@ class DriverHealth:
 
     def __post_init__(self) -> None:
         if not self.window_s > 0:
-            raise ValueError(f"window_s must be > 0, got {self.window_s!r}")
+            raise DriverConfigError(f"window_s must be > 0, got {self.window_s!r}")
 
     def _prune(self, now: float) -> None:
         cutoff = now - self.window_s

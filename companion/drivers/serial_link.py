@@ -14,12 +14,14 @@ from typing import Protocol
 import serial
 import serial_asyncio_fast
 
+from companion.errors import DriverError
 
-class LinkLostError(ConnectionError):
+
+class LinkLostError(DriverError, ConnectionError):
     """The device disappeared (unplugged, EIO, closed): the driver re-opens the port."""
 
 
-class LinkExhaustedError(EOFError):
+class LinkExhaustedError(DriverError, EOFError):
     """A finite source (a replayed capture) has no more data: the driver stops."""
 
 

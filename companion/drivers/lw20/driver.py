@@ -11,6 +11,11 @@ Recovery: no good frame for ``silence_s`` (1 s, as ArduPilot does) -> re-initial
 (the unit may have rebooted and wait for interface selection again); the port vanishing
 (unplug) -> close, retry opening every ``reopen_interval_s``, re-initialise. Both count
 in ``health.reconnects``. A malformed line/packet is counted and skipped.
+
+The driver contract (companion/drivers/base.py): ``measurements()`` yields every
+``Return`` (or, in scan mode, ``Scan``) stamped with the injected clock when its bytes
+arrived; ``health`` is ``{sensor_id: counters}``; ``aclose()`` cancels the reader and
+closes the port. Pure asyncio (pyserial-asyncio), no thread.
 """
 
 from __future__ import annotations
@@ -19,11 +24,13 @@ import asyncio
 import contextlib
 import logging
 import math
-from collections.abc import AsyncIterator, Awaitable, Callable, Mapping
+import time
+from collections.abc import AsyncIterator, Awaitable, Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
-from companion.config import SensorConfig
+from companion.config import SensorConfig, SerialTransport
+from companion.drivers.base import AsyncClosing, Measurement
 from companion.drivers.capture import CaptureWriter
 from companion.drivers.health import DriverHealth
 from companion.drivers.lw20 import lwnx, mmi
@@ -36,13 +43,13 @@ from companion.drivers.serial_link import (
     SerialLink,
     open_serial_link,
 )
-from companion.measurement import Return, Scan
+from companion.errors import DriverConfigError
+from companion.measurement import Return
 
 log = logging.getLogger(__name__)
 
 Protocol = Literal["mmi", "lwnx"]
 MmiMode = Literal["legacy", "poll", "stream", "scan"]
-Measurement = Return | Scan
 Sink = Callable[[Measurement], None]
 Opener = Callable[[], Awaitable[SerialLink]]
 
@@ -104,23 +111,28 @@ class LW20Settings:
         ]
         for name, ok, allowed in checks:
             if not ok:
-                raise ValueError(f"LW20 setting {name}={getattr(self, name)!r}: allowed {allowed}")
+                raise DriverConfigError(
+                    f"LW20 setting {name}={getattr(self, name)!r}: allowed {allowed}")
         lwnx.mask_of(self.lwnx_fields)  # raises LwnxError naming an unknown field
 
     @classmethod
     def from_sensor(cls, sensor: SensorConfig, **overrides: Any) -> LW20Settings:
         """Settings for one configured sensor: id, σ, range, rate, port, protocol.
 
-        A ``lidar`` kind is the LW20 on its servo (``scan`` mode over its FOV).
+        A ``lidar`` kind is the LW20 on its servo (``scan`` mode over its FOV). Without a
+        transport the port must come as an override (the SITL's pty).
         """
         base: dict[str, Any] = {
             "sensor_id": sensor.id, "sigma_range_m": sensor.sigma_range_m,
             "sigma_bearing_rad": sensor.sigma_bearing_rad, "max_range_m": sensor.range_m,
-            "rate_hz": sensor.rate_hz, "port": sensor.transport.port,
-            "baud": sensor.transport.baud,
+            "rate_hz": sensor.rate_hz,
         }
-        if sensor.transport.protocol:
-            base["protocol"] = sensor.transport.protocol
+        tr = sensor.transport
+        if isinstance(tr, SerialTransport):
+            base.update(port=tr.port, baud=tr.baud, protocol=tr.protocol)
+        elif tr is not None:
+            raise DriverConfigError(f"sensor {sensor.id}: the LW20/C needs a serial transport, "
+                                    f"got {tr!r}")
         if sensor.kind == "lidar":
             half = math.degrees(sensor.fov_rad) / 2.0
             base.update(mmi_mode="scan", scan_low_deg=-half, scan_high_deg=half)
@@ -131,14 +143,14 @@ class LW20Settings:
         return lwnx.mask_of(self.lwnx_fields)
 
 
-class LW20Driver:
-    """One LW20/C on one serial port. ``run(sink)`` until cancelled (or a replay ends)."""
+class LW20Driver(AsyncClosing):
+    """One LW20/C on one serial port: ``measurements()`` until closed (or a replay ends)."""
 
     def __init__(self, settings: LW20Settings, *, clock: Callable[[], float],
                  opener: Opener | None = None, capture: CaptureWriter | None = None) -> None:
         self.settings = settings
         self.clock = clock
-        self.health = DriverHealth()
+        self.counters = DriverHealth()
         self.capture = capture
         self.product: str | None = None
         self.rate_code: int | None = None
@@ -151,10 +163,29 @@ class LW20Driver:
             settings.sensor_id, settings.sigma_range_m, settings.sigma_bearing_rad,
             angle_sign=settings.scan_angle_sign, angle_offset_rad=settings.scan_offset_rad)
         self._last_good_loop_t = 0.0
+        self._task: asyncio.Task[None] | None = None
 
     # ------------------------------------------------------------------ public API
 
-    async def run(self, sink: Sink) -> None:
+    @classmethod
+    def from_sensors(cls, sensors: Sequence[SensorConfig]) -> LW20Driver:
+        """The registry's constructor: one laser per configured sensor, monotonic clock."""
+        (sensor,) = sensors
+        return cls(LW20Settings.from_sensor(sensor), clock=time.monotonic)
+
+    @property
+    def health(self) -> Mapping[str, DriverHealth]:
+        return {self.settings.sensor_id: self.counters}
+
+    async def aclose(self) -> None:
+        """Stop reading and close the port (the reader's ``finally`` closes the link)."""
+        task, self._task = self._task, None
+        if task is not None:
+            task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await task
+
+    async def _run(self, sink: Sink) -> None:
         """Open, initialise, decode, recover; returns only when the source is exhausted."""
         connected_before = False
         while True:
@@ -168,7 +199,7 @@ class LW20Driver:
                 await asyncio.sleep(self.settings.reopen_interval_s)
                 continue
             if connected_before:
-                self.health.mark_reconnect()
+                self.counters.mark_reconnect()
             connected_before = True
             try:
                 await self._session(link, sink)
@@ -182,21 +213,22 @@ class LW20Driver:
             await asyncio.sleep(self.settings.reopen_interval_s)
 
     async def measurements(self) -> AsyncIterator[Measurement]:
-        """The measurements as an async iterator (a bounded queue; overflow is 'dropped')."""
+        """The measurements as an async iterator (a bounded queue; overflow counts 'dropped')."""
         queue: asyncio.Queue[Measurement | None] = asyncio.Queue()
 
         def put(m: Measurement) -> None:
             if queue.qsize() >= self.settings.queue_limit:
-                self.health.mark_dropped()
+                self.counters.mark_dropped()
             else:
                 queue.put_nowait(m)
 
-        task = asyncio.create_task(self.run(put))
+        task = self._task = asyncio.create_task(self._run(put))
         task.add_done_callback(lambda _t: queue.put_nowait(None))
         try:
             while (item := await queue.get()) is not None:
                 yield item
-            task.result()  # re-raise a programming error from run()
+            if not task.cancelled():
+                task.result()  # re-raise a programming error from the reader
         finally:
             task.cancel()
             with contextlib.suppress(asyncio.CancelledError):
@@ -220,7 +252,7 @@ class LW20Driver:
                 except TimeoutError:
                     log.info("LW20 %s: %.1f s without a reading, re-initialising",
                              self.settings.sensor_id, self.settings.silence_s)
-                    self.health.mark_reconnect()
+                    self.counters.mark_reconnect()
                     control.cancel()
                     control = asyncio.create_task(self._control(link))
                     self._last_good_loop_t = loop.time()
@@ -242,24 +274,24 @@ class LW20Driver:
             before = self._mmi.malformed
             for item in self._mmi.feed(data):
                 good |= self._on_mmi(t, item, sink)
-            self.health.mark_malformed(self._mmi.malformed - before)
+            self.counters.mark_malformed(self._mmi.malformed - before)
         else:
             before = self._lwnx.malformed
             for pkt in self._lwnx.feed(data):
                 good |= self._on_lwnx(t, pkt, sink)
-            self.health.mark_malformed(self._lwnx.malformed - before)
+            self.counters.mark_malformed(self._lwnx.malformed - before)
         return good
 
     def _range(self, value_m: float) -> float | None:
         verdict = classify(value_m, self.settings.max_range_m)
         if verdict is Verdict.NO_RETURN:
-            self.health.mark_no_return()
+            self.counters.mark_no_return()
         elif verdict is Verdict.OUT_OF_RANGE:
-            self.health.mark_out_of_range()
+            self.counters.mark_out_of_range()
         return value_m if verdict is Verdict.OK else None
 
     def _emit_return(self, t: float, value_m: float, sink: Sink) -> None:
-        self.health.mark_frame(t)
+        self.counters.mark_frame(t)
         sink(Return(self.settings.sensor_id, t, self._range(value_m),
                     sigma_range_m=self.settings.sigma_range_m,
                     sigma_bearing_rad=self.settings.sigma_bearing_rad))
@@ -269,7 +301,7 @@ class LW20Driver:
             self._emit_return(t, item.value_m, sink)
             return True
         if isinstance(item, mmi.MmiScanSample):
-            self.health.mark_frame(t)
+            self.counters.mark_frame(t)
             value = item.last_m if self.settings.scan_use_last_return else item.first_m
             r = self._range(value)
             scan = self._scan.add(t, item.angle_deg, math.nan if r is None else r)
@@ -285,7 +317,7 @@ class LW20Driver:
             try:
                 values = lwnx.decode_distance_data(pkt.data, self.settings.lwnx_mask)
             except lwnx.LwnxError:
-                self.health.mark_malformed()
+                self.counters.mark_malformed()
                 return False
             self._emit_return(t, values[self.settings.lwnx_range_field] / 100.0, sink)
             return True

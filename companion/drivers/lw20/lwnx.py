@@ -18,6 +18,8 @@ import struct
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 
+from companion.errors import ProtocolError
+
 START = 0xAA
 MAX_PAYLOAD = 1023  # 10-bit length field
 
@@ -45,7 +47,7 @@ FIELD_NAMES: tuple[str, ...] = (
 STRENGTH_FIELDS = frozenset({"first_strength", "last_strength", "noise"})
 
 
-class LwnxError(ValueError):
+class LwnxError(ProtocolError):
     """A packet or payload is malformed (bad length, bad CRC, wrong field count)."""
 
 

@@ -18,6 +18,8 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass
 
+from companion.errors import ProtocolError
+
 SELECT_SERIAL = b"www\r\n"  # first bytes after power-up: select the serial interface
 LEGACY_DISTANCE_REQUEST = b"d"
 STREAM_CLEAR = b"$\r\n"
@@ -30,7 +32,7 @@ _TAG_RE = re.compile(r"^(\$)?(%?[a-z]+)(?:,([0-9]+))?$")
 _NUMBER_RE = re.compile(r"^-?[0-9]+(?:\.[0-9]+)?$")
 
 
-class MmiError(ValueError):
+class MmiError(ProtocolError):
     """A line or request is malformed (non-ASCII, bad number, bad field count)."""
 
 

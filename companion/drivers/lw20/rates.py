@@ -10,6 +10,8 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 
+from companion.errors import DriverConfigError
+
 MMI_LM_RATE_HZ: Mapping[int, float] = {
     1: 388.0, 2: 194.0, 3: 129.0, 4: 97.0, 5: 77.0, 6: 64.0, 7: 55.0, 8: 48.0,
 }
@@ -21,13 +23,13 @@ LWNX_MODE_RATE_HZ: Mapping[int, float] = {
 def code_for_rate(table: Mapping[int, float], rate_hz: float) -> int:
     """The code whose rate is nearest to ``rate_hz`` (ties: the faster one)."""
     if not table:
-        raise ValueError("empty rate table")
+        raise DriverConfigError("empty rate table")
     return min(table, key=lambda c: (abs(table[c] - rate_hz), -table[c]))
 
 
 def rate_for_code(table: Mapping[int, float], code: int) -> float:
-    """The readings/s of ``code``; a ``ValueError`` names the valid codes."""
+    """The readings/s of ``code``; a ``DriverConfigError`` names the valid codes."""
     try:
         return table[code]
     except KeyError:
-        raise ValueError(f"rate code {code!r} not in {sorted(table)}") from None
+        raise DriverConfigError(f"rate code {code!r} not in {sorted(table)}") from None

@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from companion.errors import DriverConfigError
 from companion.measurement import Scan
 
 
@@ -37,7 +38,7 @@ class ScanAssembler:
 
     def __post_init__(self) -> None:
         if self.angle_sign not in (-1, 1):
-            raise ValueError(f"angle_sign must be -1 or 1, got {self.angle_sign!r}")
+            raise DriverConfigError(f"angle_sign must be -1 or 1, got {self.angle_sign!r}")
 
     def _flush(self) -> Scan | None:
         if len(self._angles) < 2 or self._t_last is None:

@@ -2,9 +2,15 @@
 
 One driver owns one bus and every T-79 on it (ids 0..9), because start/stop on ``0x100``
 carry no radar id and reach them all, and an slcan adapter can be opened only once.
-Each sensor (one per radar id) has its own health; transport problems (unconvertible
-frames, re-opens) go to ``link_health``. The ``0x101`` ack is counted in ``acks`` and
-otherwise ignored: it cannot tell radars apart and carries no measurement.
+How that maps onto the driver contract (companion/drivers/base.py): the registry groups
+every ``t79`` sensor of one ``(interface, channel)`` into one driver, whose
+``measurements()`` yields each radar's ``Scan`` under that radar's ``sensor_id``, and whose
+``health`` holds one entry per sensor id plus ``"link"`` for the bus itself (frames that do
+not convert, re-opens). The ``radar_id`` of each sensor's ``CanTransport`` picks its
+frames. A worker thread runs the blocking python-can loop (``ThreadedCanDriver``).
+
+The ``0x101`` ack is counted in ``acks`` and otherwise ignored: it cannot tell radars
+apart and carries no measurement.
 
 If a radar stays silent for ``restart_after_s`` the start command is sent again (a radar
 powered after the companion, or one that was reset), counted as a reconnect.
@@ -13,23 +19,24 @@ powered after the companion, or one that was reset), counted as a reconnect.
 from __future__ import annotations
 
 import time
-from collections.abc import AsyncIterator, Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 
 import can
 import numpy as np
 
-from companion.config import SensorConfig
+from companion.config import CanTransport, SensorConfig
 from companion.drivers.can_frame import CanFrame, CanFrameError
-from companion.drivers.can_link import CanLink, CaptureSink, open_bus, run_in_thread
+from companion.drivers.can_link import CanLink, CaptureSink, ThreadedCanDriver, open_bus
 from companion.drivers.health import DriverHealth
 from companion.drivers.t79 import codec
+from companion.errors import DriverConfigError
 from companion.measurement import Scan
 
 MIN_RANGE_M = 0.5  # T-79 spec (ainstein_can.md §1)
 STREAMS = {"raw": codec.StreamMask.RAW, "tracked": codec.StreamMask.TRACKED}
 
 
-class T79Driver:
+class T79Driver(ThreadedCanDriver):
     """``stream`` picks the raw detections (our own tracker runs on them) or the radar's tracks."""
 
     def __init__(self, sensors: Sequence[SensorConfig], *, bus: can.BusABC | None = None,
@@ -37,29 +44,42 @@ class T79Driver:
                  min_range_m: float = MIN_RANGE_M, restart_after_s: float = 1.0,
                  capture: CaptureSink | None = None, bus_kwargs: dict | None = None) -> None:
         if not sensors:
-            raise ValueError("T79Driver needs at least one sensor")
+            raise DriverConfigError("T79Driver needs at least one sensor")
         if stream not in STREAMS:
-            raise ValueError(f"stream must be one of {', '.join(STREAMS)}, got {stream!r}")
-        ids = [s.transport.radar_id for s in sensors]
+            raise DriverConfigError(f"stream must be one of {', '.join(STREAMS)}, got {stream!r}")
+        transports = [_can(s) for s in sensors]
+        ids = [t.radar_id for t in transports]
         if len(set(ids)) != len(ids):
-            raise ValueError(f"two sensors share a T-79 radar id: {ids}")
-        buses = {(s.transport.interface, s.transport.channel) for s in sensors}
+            raise DriverConfigError(f"two sensors share a T-79 radar id: {ids}")
+        buses = {(t.interface, t.channel) for t in transports}
         if len(buses) != 1:
-            raise ValueError(f"T-79 sensors of one driver must share one bus, got {sorted(buses)}")
-        self.sensors = {s.transport.radar_id: s for s in sensors}
-        self.health = {s.transport.radar_id: DriverHealth() for s in sensors}
-        self.assemblers = {n: codec.ScanAssembler(n, h) for n, h in self.health.items()}
+            raise DriverConfigError(
+                f"T-79 sensors of one driver must share one bus, got {sorted(buses)}")
+        self.sensors = {t.radar_id: s for t, s in zip(transports, sensors, strict=True)}
+        self.radar_health = {n: DriverHealth() for n in self.sensors}
+        self.assemblers = {n: codec.ScanAssembler(n, h) for n, h in self.radar_health.items()}
         self.stream = stream
         self.min_range_m = min_range_m
         self.restart_after_s = restart_after_s
         self.clock = clock
         self.link_health = DriverHealth()
         self.acks = 0
-        first = sensors[0].transport
+        first = transports[0]
         opener = (lambda: bus) if bus is not None else (
             lambda: open_bus(first, **(bus_kwargs or {})))
         self.link = CanLink(opener, self.link_health, clock, capture)
         self._last_start = -float("inf")
+
+    @classmethod
+    def from_sensors(cls, sensors: Sequence[SensorConfig]) -> T79Driver:
+        """The registry's constructor: every T-79 of one bus, from the config."""
+        return cls(sensors)
+
+    @property
+    def health(self) -> Mapping[str, DriverHealth]:
+        """The bus's counters as ``"link"``, then each radar's under its sensor id."""
+        return {"link": self.link_health,
+                **{self.sensors[n].id: h for n, h in self.radar_health.items()}}
 
     def open(self) -> None:
         """Open the bus and start the radars; raises ``CanTransportError`` if it cannot open."""
@@ -74,7 +94,9 @@ class T79Driver:
         self.link.send(codec.encode_stop())
 
     def close(self) -> None:
-        self.stop_radars()
+        """Stop the radars and close the bus; a no-op once closed (``aclose`` calls it too)."""
+        if self.link.bus is not None:
+            self.stop_radars()
         self.link.close()
 
     def step(self, timeout: float) -> list[Scan]:
@@ -96,13 +118,13 @@ class T79Driver:
         radar = getattr(msg, "radar", None)
         if radar not in self.assemblers:
             return []  # foreign traffic, commands, or radars not configured
-        self.health[radar].mark_frame(self.clock())
+        self.radar_health[radar].mark_frame(self.clock())
         done = self.assemblers[radar].feed(msg)
         return [] if done is None else [self._to_scan(done)]
 
     def run(self, sink: Callable[[Scan], None], stop: Callable[[], bool],
             poll_s: float = 0.05) -> None:
-        """Open, start, and deliver scans until ``stop()``; stops the radars on exit."""
+        """The worker loop: open, start, deliver scans until ``stop()``; stops the radars."""
         self.open()
         try:
             while not stop():
@@ -111,30 +133,26 @@ class T79Driver:
         finally:
             self.close()
 
-    def measurements(self) -> AsyncIterator[Scan]:
-        """``run`` as an async iterator for the asyncio shell (a worker thread reads)."""
-        return run_in_thread(self.run)
-
     def _restart_if_silent(self) -> None:
         now = self.clock()
         if now - self._last_start < self.restart_after_s:
             return
-        ages = [h.age_s(now) for h in self.health.values()]
+        ages = [h.age_s(now) for h in self.radar_health.values()]
         if any(a is None or a >= self.restart_after_s for a in ages):
-            for n, a in zip(self.health, ages, strict=True):
+            for h, a in zip(self.radar_health.values(), ages, strict=True):
                 if a is not None and a >= self.restart_after_s:
-                    self.health[n].mark_reconnect()
+                    h.mark_reconnect()
             self.start()
 
     def _health_for(self, frame: CanFrame) -> DriverHealth:
         """A malformed radar frame counts on that radar; anything else on the link."""
         ours = frame.arbitration_id & ~0xF in codec.RADAR_BASES
-        return self.health.get(frame.arbitration_id & 0xF, self.link_health) if ours \
+        return self.radar_health.get(frame.arbitration_id & 0xF, self.link_health) if ours \
             else self.link_health
 
     def _to_scan(self, done: codec.AssembledScan) -> Scan:
-        sensor, health = self.sensors[done.radar], self.health[done.radar]
-        sign = sensor.transport.azimuth_sign
+        sensor, health = self.sensors[done.radar], self.radar_health[done.radar]
+        sign = _can(sensor).azimuth_sign
         kept = []
         for t in done.tracked if self.stream == "tracked" else done.raw:
             if t.range_cm < 0:
@@ -156,3 +174,10 @@ class T79Driver:
             meta={"radar_id": float(done.radar), "targets_on_wire": float(
                 len(done.tracked if self.stream == "tracked" else done.raw))},
         )
+
+
+def _can(sensor: SensorConfig) -> CanTransport:
+    if not isinstance(sensor.transport, CanTransport):
+        raise DriverConfigError(f"sensor {sensor.id}: a T-79 needs a CAN transport, "
+                                f"got {sensor.transport!r}")
+    return sensor.transport

@@ -11,22 +11,28 @@ Per configured sector, a cycle emits one ``Return`` per real target, or one no-r
 sector centre (CCW from the hub's forward axis, which the sensor's ``mount_yaw`` turns);
 σ_bearing = sector width / √12, the standard deviation of a bearing uniform across the
 45° sector, since the radar gives no angle inside its sector.
+
+The driver contract (companion/drivers/base.py): ``measurements()`` yields one ``Scan`` per
+poll (the cycle's returns bundled, the look fusion takes); ``poll()`` still returns the
+``UsharpCycle`` with the single returns for the probe and the tests. One driver per
+configured sensor; a worker thread runs the blocking python-can loop (``ThreadedCanDriver``).
 """
 
 from __future__ import annotations
 
 import math
 import time
-from collections.abc import AsyncIterator, Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 
 import can
 
-from companion.config import SensorConfig
+from companion.config import CanTransport, SensorConfig
 from companion.drivers.can_frame import CanFrame, CanFrameError
-from companion.drivers.can_link import CanLink, CaptureSink, open_bus, run_in_thread
+from companion.drivers.can_link import CanLink, CaptureSink, ThreadedCanDriver, open_bus
 from companion.drivers.health import DriverHealth
 from companion.drivers.usharp import codec
+from companion.errors import DriverConfigError
 from companion.measurement import Return, Scan
 
 MIN_RANGE_M = 0.5  # CAN header of the reference driver (the serial one says 0.31 m)
@@ -47,7 +53,8 @@ class UsharpTiming:
         for name in ("init_wait_s", "led_wait_s", "state_timeout_s"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
-                raise ValueError(f"UsharpTiming.{name} must be a finite number >= 0, got {v!r}")
+                raise DriverConfigError(
+                    f"UsharpTiming.{name} must be a finite number >= 0, got {v!r}")
 
 
 def snr_byte_to_db(b: int) -> float:
@@ -68,7 +75,7 @@ class UsharpCycle:
     scan: Scan
 
 
-class UsharpDriver:
+class UsharpDriver(ThreadedCanDriver):
     """Drives one hub; ``sectors`` default to the sensor's ``transport.radar_id`` alone."""
 
     def __init__(self, sensor: SensorConfig, *, bus: can.BusABC | None = None,
@@ -80,11 +87,16 @@ class UsharpDriver:
                  snr_scale: str = "raw", capture: CaptureSink | None = None,
                  bus_kwargs: dict | None = None) -> None:
         if snr_scale not in SNR_SCALES:
-            raise ValueError(f"snr_scale must be one of {', '.join(SNR_SCALES)}, got {snr_scale!r}")
+            raise DriverConfigError(
+                f"snr_scale must be one of {', '.join(SNR_SCALES)}, got {snr_scale!r}")
         if not sensor.rate_hz > 0:
-            raise ValueError(f"sensor {sensor.id}: rate_hz must be > 0")
+            raise DriverConfigError(f"sensor {sensor.id}: rate_hz must be > 0")
+        if not isinstance(sensor.transport, CanTransport):
+            raise DriverConfigError(f"sensor {sensor.id}: a µSharp hub needs a CAN transport, "
+                                    f"got {sensor.transport!r}")
+        transport = sensor.transport
         self.sensor = sensor
-        self.sectors = tuple(sectors if sectors is not None else (sensor.transport.radar_id,))
+        self.sectors = tuple(sectors if sectors is not None else (transport.radar_id,))
         for s in self.sectors:
             codec.sector_bearing_rad(s)  # validates 0..7
         self.timing = timing or UsharpTiming()
@@ -93,12 +105,22 @@ class UsharpDriver:
         self._snr = SNR_SCALES[snr_scale]
         self.clock = clock
         self.sleep = sleep
-        self.health = DriverHealth()
+        self.counters = DriverHealth()
         opener = (lambda: bus) if bus is not None else (
-            lambda: open_bus(sensor.transport, **(bus_kwargs or {})))
-        self.link = CanLink(opener, self.health, clock, capture)
+            lambda: open_bus(transport, **(bus_kwargs or {})))
+        self.link = CanLink(opener, self.counters, clock, capture)
         self.state_codes: tuple[int, ...] | None = None
         self.unexpected_sectors: set[int] = set()
+
+    @classmethod
+    def from_sensors(cls, sensors: Sequence[SensorConfig]) -> UsharpDriver:
+        """The registry's constructor: one hub per configured sensor."""
+        (sensor,) = sensors
+        return cls(sensor)
+
+    @property
+    def health(self) -> Mapping[str, DriverHealth]:
+        return {self.sensor.id: self.counters}
 
     @property
     def period_s(self) -> float:
@@ -109,6 +131,7 @@ class UsharpDriver:
         self.link.open()
 
     def close(self) -> None:
+        """Close the bus; a no-op once closed (``aclose`` calls it too)."""
         self.link.close()
 
     def initialise(self) -> bool:
@@ -139,21 +162,17 @@ class UsharpDriver:
                 last_t = self.clock()
         return self._convert(parts, last_t)
 
-    def run(self, sink: Callable[[UsharpCycle], None], stop: Callable[[], bool],
+    def run(self, sink: Callable[[Scan], None], stop: Callable[[], bool],
             initialise: bool = True) -> None:
-        """Open, handshake, then poll until ``stop()``; frame errors never escape."""
+        """The worker loop: open, handshake, poll until ``stop()``; frame errors never escape."""
         self.open()
         try:
             if initialise:
                 self.initialise()
             while not stop():
-                sink(self.poll())
+                sink(self.poll().scan)
         finally:
             self.close()
-
-    def measurements(self) -> AsyncIterator[UsharpCycle]:
-        """``run`` as an async iterator for the asyncio shell (a worker thread polls)."""
-        return run_in_thread(self.run)
 
     def _take(self, frame: CanFrame | None, parts: dict[int, list[codec.DataPart]]) -> bool:
         """Decode one frame into ``parts``/state; True if it was a good hub frame."""
@@ -162,18 +181,18 @@ class UsharpDriver:
         try:
             msg = codec.decode(frame)
         except CanFrameError:
-            self.health.mark_malformed()
+            self.counters.mark_malformed()
             return False
         if msg is None or isinstance(msg, codec.Command):
             return False  # foreign traffic, or another host's command
-        self.health.mark_frame(self.clock())
+        self.counters.mark_frame(self.clock())
         if isinstance(msg, codec.StateReport):
             self.state_codes = msg.codes
         elif msg.sector in self.sectors:
             parts.setdefault(msg.sector, []).append(msg)
         else:
             self.unexpected_sectors.add(msg.sector)
-            self.health.mark_dropped()
+            self.counters.mark_dropped()
         return True
 
     def _convert(self, parts: dict[int, list[codec.DataPart]], t: float) -> UsharpCycle:
@@ -188,12 +207,12 @@ class UsharpDriver:
             for slot, cm, snr in reading.targets():
                 r = cm / 100.0
                 if not self.min_range_m <= r <= self.sensor.range_m:
-                    self.health.mark_out_of_range()
+                    self.counters.mark_out_of_range()
                     continue
                 found.append(Return(sid, t, r, bearing, sigma_r, self.sigma_bearing_rad,
                                     None if snr is None else self._snr(snr), target_id=slot))
             if not found:
-                self.health.mark_no_return()
+                self.counters.mark_no_return()
                 found = [Return(sid, t, None, bearing, sigma_r, self.sigma_bearing_rad)]
             returns.extend(found)
         scan = Scan.from_returns(sid, t, returns, sigma_r, self.sigma_bearing_rad)

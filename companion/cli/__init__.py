@@ -1,10 +1,15 @@
-"""The ``companion`` command: what runs on the aircraft's companion computer."""
+"""The ``companion`` command: what runs on the aircraft's companion computer.
+
+``companion run --config FILE`` (companion/app.py) and ``companion probe <device>``
+(companion/cli/probe.py); the console script is ``companion = "companion.cli:main"``.
+"""
 
 from __future__ import annotations
 
 import argparse
 
-from companion import app, probe
+from companion import app
+from companion.cli import probe
 
 
 def build_parser() -> argparse.ArgumentParser:
