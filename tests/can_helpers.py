@@ -56,13 +56,14 @@ def slcan_emulator_process(*args: str) -> Iterator[str]:
         assert path.startswith("/dev/"), f"emulator printed {path!r}"
         yield path
     finally:
-        assert proc.stdin is not None
+        assert proc.stdin is not None and proc.stdout is not None
         proc.stdin.close()  # the emulator stops when its stdin closes
         try:
             proc.wait(timeout=5)
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait()
+        proc.stdout.close()
 
 
 class LoopbackBus(can.BusABC):

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
+from contextlib import contextmanager
 
 import can
 import pytest
@@ -15,6 +17,7 @@ from companion.drivers.can_replay import ReplayBus
 from companion.drivers.capture import CaptureWriter, read_capture
 from companion.drivers.usharp import codec
 from companion.drivers.usharp.driver import UsharpDriver, UsharpTiming, snr_byte_to_db
+from companion.errors import DriverConfigError
 from companion.measurement import Scan
 from sitl.devices.usharp_emulator import UsharpHubEmulator
 from tests.can_helpers import (
@@ -29,14 +32,16 @@ from tests.can_helpers import (
 FAST = UsharpTiming(init_wait_s=0.0, led_wait_s=0.0)
 
 
+@contextmanager
 def _loopback(truth: dict[int, list[float]], present: list[int], sectors: tuple[int, ...],
-              **kw) -> tuple[UsharpDriver, LoopbackBus]:
-    bus = LoopbackBus()
-    bus.devices.append(UsharpHubEmulator(bus, lambda t: truth, present=present))
-    driver = UsharpDriver(radar_sensor(**kw), bus=bus, clock=bus.clock, sleep=lambda s: None,
-                          timing=FAST, sectors=sectors)
-    driver.open()
-    return driver, bus
+              **kw) -> Iterator[tuple[UsharpDriver, LoopbackBus]]:
+    """An opened driver on a hub emulator; the bus is shut down on exit."""
+    with LoopbackBus() as bus:
+        bus.devices.append(UsharpHubEmulator(bus, lambda t: truth, present=present))
+        driver = UsharpDriver(radar_sensor(**kw), bus=bus, clock=bus.clock, sleep=lambda s: None,
+                              timing=FAST, sectors=sectors)
+        driver.open()
+        yield driver, bus
 
 
 @settings(max_examples=60, deadline=None)
@@ -44,16 +49,18 @@ def _loopback(truth: dict[int, list[float]], present: list[int], sectors: tuple[
                        min_size=1))
 def test_driver_reproduces_emulated_ranges_within_1cm(truth: dict[int, list[float]]) -> None:
     sectors = tuple(sorted(truth))
-    driver, _ = _loopback(truth, list(sectors), sectors)
-    cycle = driver.poll()
-    for sector in sectors:
-        got = [r for r in cycle.returns if r.bearing_rad == codec.sector_bearing_rad(sector)]
-        if truth[sector]:
-            assert [r.range_m for r in got] == pytest.approx(sorted(truth[sector]), abs=HALF_CENTI)
-        else:
-            assert [r.range_m for r in got] == [None]
-    assert len(cycle.scan.ranges_m) == len(cycle.returns)
-    assert driver.health["radar0"].no_return == sum(not v for v in truth.values())
+    with _loopback(truth, list(sectors), sectors) as (driver, _):
+        cycle = driver.poll()
+        for sector in sectors:
+            bearing = codec.sector_bearing_rad(sector)
+            got = [r for r in cycle.returns if r.bearing_rad == bearing]
+            if truth[sector]:
+                assert [r.range_m for r in got] == pytest.approx(sorted(truth[sector]),
+                                                                 abs=HALF_CENTI)
+            else:
+                assert [r.range_m for r in got] == [None]
+        assert len(cycle.scan.ranges_m) == len(cycle.returns)
+        assert driver.health["radar0"].no_return == sum(not v for v in truth.values())
 
 
 def test_virtual_bus_end_to_end_with_handshake() -> None:
@@ -124,56 +131,56 @@ def test_garbage_frames_are_counted_and_skipped() -> None:
 
 
 def test_absent_radar_emits_nothing_and_unpolled_sector_is_recorded() -> None:
-    driver, _ = _loopback({0: [5.0], 4: [6.0]}, present=[0, 4], sectors=(0, 1))
-    cycle = driver.poll()
-    assert [r.range_m for r in cycle.returns] == [5.0]  # sector 1 has no radar: no data
-    assert cycle.scan.meta["sectors_missing"] == 1.0
-    assert driver.unexpected_sectors == {4} and driver.health["radar0"].dropped == 2
+    with _loopback({0: [5.0], 4: [6.0]}, present=[0, 4], sectors=(0, 1)) as (driver, _):
+        cycle = driver.poll()
+        assert [r.range_m for r in cycle.returns] == [5.0]  # sector 1 has no radar: no data
+        assert cycle.scan.meta["sectors_missing"] == 1.0
+        assert driver.unexpected_sectors == {4} and driver.health["radar0"].dropped == 2
 
 
 def test_out_of_range_distance_becomes_no_return() -> None:
-    driver, _ = _loopback({0: [40.0]}, present=[0], sectors=(0,), range_m=30.0)
-    cycle = driver.poll()
-    assert [r.range_m for r in cycle.returns] == [None]
-    assert math.isnan(cycle.scan.ranges_m[0])
-    assert driver.health["radar0"].out_of_range == 1 and driver.health["radar0"].no_return == 1
+    with _loopback({0: [40.0]}, present=[0], sectors=(0,), range_m=30.0) as (driver, _):
+        cycle = driver.poll()
+        assert [r.range_m for r in cycle.returns] == [None]
+        assert math.isnan(cycle.scan.ranges_m[0])
+        assert driver.health["radar0"].out_of_range == 1 and driver.health["radar0"].no_return == 1
 
 
 def test_no_frame_fill_0xffff_is_no_return() -> None:
-    bus = LoopbackBus()
-    driver = UsharpDriver(radar_sensor(), bus=bus, clock=bus.clock, timing=FAST)
-    driver.open()
-    f1, f2 = codec.encode_sector(0, [0xFFFF, 0xFFFF, 0xFFFF, 0xFFFF, 0xFFFF], [0xFF] * 5)
-    bus.queue.extend([to_message(f1), to_message(f2)])
-    assert [r.range_m for r in driver.poll().returns] == [None]
+    with LoopbackBus() as bus:
+        driver = UsharpDriver(radar_sensor(), bus=bus, clock=bus.clock, timing=FAST)
+        driver.open()
+        f1, f2 = codec.encode_sector(0, [0xFFFF, 0xFFFF, 0xFFFF, 0xFFFF, 0xFFFF], [0xFF] * 5)
+        bus.queue.extend([to_message(f1), to_message(f2)])
+        assert [r.range_m for r in driver.poll().returns] == [None]
 
 
 def test_snr_scales() -> None:
     assert snr_byte_to_db(0xB8) == pytest.approx(25.05, abs=0.01)  # protocols.md §2.6
-    with pytest.raises(ValueError, match="snr_scale"):
-        UsharpDriver(radar_sensor(), bus=LoopbackBus(), snr_scale="dB")
+    with LoopbackBus() as bus, pytest.raises(DriverConfigError, match="snr_scale"):
+        UsharpDriver(radar_sensor(), bus=bus, snr_scale="dB")
 
 
 def test_capture_replays_through_the_same_driver(tmp_path) -> None:
     path = tmp_path / "usharp.jsonl"
     truth = {0: [12.0, 30.0], 1: [2.5]}
-    bus = LoopbackBus()
-    bus.devices.append(UsharpHubEmulator(bus, lambda t: {k: [r + 0.01 * t for r in v]
-                                                         for k, v in truth.items()}))
-    with CaptureWriter(path) as cap:
-        live = UsharpDriver(radar_sensor(), bus=bus, clock=bus.clock, timing=FAST,
-                            sectors=(0, 1), capture=cap, sleep=lambda s: None)
-        live.open()
-        live.initialise()
-        flown = [live.poll().returns for _ in range(5)]
-    replay = ReplayBus(read_capture(path))
-    again = UsharpDriver(radar_sensor(), bus=replay, clock=replay.clock, timing=FAST,
-                         sectors=(0, 1), sleep=lambda s: None)
-    again.open()
-    assert again.initialise()
-    replayed = [again.poll().returns for _ in range(5)]
-    assert replayed == flown
-    assert replay.exhausted
+    with LoopbackBus() as bus:
+        bus.devices.append(UsharpHubEmulator(bus, lambda t: {k: [r + 0.01 * t for r in v]
+                                                             for k, v in truth.items()}))
+        with CaptureWriter(path) as cap:
+            live = UsharpDriver(radar_sensor(), bus=bus, clock=bus.clock, timing=FAST,
+                                sectors=(0, 1), capture=cap, sleep=lambda s: None)
+            live.open()
+            live.initialise()
+            flown = [live.poll().returns for _ in range(5)]
+        with ReplayBus(read_capture(path)) as replay:
+            again = UsharpDriver(radar_sensor(), bus=replay, clock=replay.clock, timing=FAST,
+                                 sectors=(0, 1), sleep=lambda s: None)
+            again.open()
+            assert again.initialise()
+            replayed = [again.poll().returns for _ in range(5)]
+            assert replayed == flown
+            assert replay.exhausted
 
 
 def test_run_loop_survives_a_failing_transport() -> None:
@@ -186,14 +193,14 @@ def test_run_loop_survives_a_failing_transport() -> None:
                 raise can.CanOperationError("adapter unplugged")
             return super().recv(timeout)
 
-    bus = Flaky()
-    bus.devices.append(UsharpHubEmulator(bus, lambda t: {0: [9.0]}, present=[0]))
-    driver = UsharpDriver(radar_sensor(), bus=bus, clock=bus.clock, timing=FAST)
-    driver.link.reopen_delay_s = 0.0
-    seen: list = []
-    driver.run(seen.append, stop=lambda: len(seen) >= 4, initialise=False)
-    assert driver.health["radar0"].reconnects == 2
-    assert list(seen[-1].ranges_m) == [9.0]
+    with Flaky() as bus:
+        bus.devices.append(UsharpHubEmulator(bus, lambda t: {0: [9.0]}, present=[0]))
+        driver = UsharpDriver(radar_sensor(), bus=bus, clock=bus.clock, timing=FAST)
+        driver.link.reopen_delay_s = 0.0
+        seen: list = []
+        driver.run(seen.append, stop=lambda: len(seen) >= 4, initialise=False)
+        assert driver.health["radar0"].reconnects == 2
+        assert list(seen[-1].ranges_m) == [9.0]
 
 
 def test_async_measurements_for_the_asyncio_shell() -> None:
