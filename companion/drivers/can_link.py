@@ -21,6 +21,7 @@ import can
 from companion.config import CanTransport
 from companion.drivers.base import AsyncClosing
 from companion.drivers.can_frame import CanFrame, CanFrameError
+from companion.drivers.capture import Direction
 from companion.drivers.health import DriverHealth
 from companion.errors import DriverError
 
@@ -33,7 +34,7 @@ class CanTransportError(DriverError, RuntimeError):
 
 
 class CaptureSink(Protocol):
-    def can(self, t: float, direction: str, msg: can.Message) -> None: ...
+    def can(self, t: float, direction: Direction, msg: can.Message) -> None: ...
 
 
 def parse_can_spec(spec: str) -> tuple[str, str]:

@@ -165,8 +165,8 @@ class T79Driver(ThreadedCanDriver):
             health.mark_no_return()
         return Scan(
             sensor_id=sensor.id, t=self.clock(),
-            bearings_rad=[t.bearing_rad(sign) for t in kept],
-            ranges_m=[t.range_m for t in kept],
+            bearings_rad=np.array([t.bearing_rad(sign) for t in kept], dtype=float),
+            ranges_m=np.array([t.range_m for t in kept], dtype=float),
             sigma_range_m=sensor.sigma_range_m, sigma_bearing_rad=sensor.sigma_bearing_rad,
             snr=np.array([t.snr for t in kept], dtype=float),
             radial_speed_mps=np.array([t.radial_speed_mps for t in kept], dtype=float),
