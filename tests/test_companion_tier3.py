@@ -223,13 +223,14 @@ def test_deployed_companion_with_its_lw20_driver_avoids_the_obstacle_in_real_tim
     assert last["engagements"] == 1 and last["hand_backs"] == 1, last
     assert last["bad_guidance_records"] == 0 and last["refusals"] == {}
     assert any(h["phase"] == "engaged" and h["failsafe"] == [] for _, h in lines)
-    lw20 = last["drivers"]["lw20"]
+    lw20 = last["drivers"]["lw20"]["lw20"]  # {driver: {sensor id: counters}}
     assert lw20["malformed"] == 0 and lw20["dropped"] == 0 and lw20["reconnects"] == 0, lw20
     assert lw20["out_of_range"] == 0
     assert 0 < lw20["no_return"] < lw20["frames"]  # open sky, and the obstacle in the beam
     settings = LW20Settings.from_sensor(cfg.sensors[0])
     assert settings.mmi_mode == "legacy"  # polled with `d`, as ArduPilot does: poll_hz
-    active = [(t, h["drivers"]["lw20"]) for t, h in lines if h["drivers"]["lw20"]["frames"]]
+    active = [(t, h["drivers"]["lw20"]["lw20"]) for t, h in lines
+              if h["drivers"]["lw20"]["lw20"]["frames"]]
     (t0, first), (t1, final) = active[0], active[-1]
     assert t1 - t0 > 30.0
     mean_rate = (final["frames"] - first["frames"]) / (t1 - t0)
