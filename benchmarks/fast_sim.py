@@ -30,9 +30,9 @@ import numpy as np
 from report import emit
 
 from companion.config import load_config
-from sitl.evaluate import evaluate, symmetric_yaws
-from sitl.fastsim import DEFAULT_SETTINGS
-from sitl.scenarios import generate
+from sitl.fastsim.evaluate import evaluate, symmetric_yaws
+from sitl.fastsim.loop import DEFAULT_SETTINGS
+from sitl.fastsim.scenarios import generate
 
 LAYOUT = Path(__file__).resolve().parents[1] / "examples" / "layouts" / "set_a.yaml"
 

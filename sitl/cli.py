@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from sitl import fastsim_cli
+from sitl.fastsim import cli as fastsim_cli
 from sitl.mavsim import cli as mavsim_cli
 
 

@@ -20,12 +20,12 @@ from companion.batch import EgoBatch
 from companion.config import Config, parse_config
 from companion.core import CompanionCore
 from companion.link.frames import LocalFrame, ned_yaw_to_enu_rad
+from sitl.fastsim.sensors import SimSensor
+from sitl.fastsim.world import Circle
 from sitl.mavsim.harness import Sitl, SitlConfig
 from sitl.mavsim.links import MemoryTransport
 from sitl.mavsim.missions import MissionItem, deg_e7, home_item
 from sitl.mavsim.truth import clearance_m
-from sitl.sensors_sim import SimSensor
-from sitl.world import Circle
 
 HOME = (38.7369, -9.1395)
 

@@ -14,7 +14,7 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from companion.link.commands import AUTO, GUIDED, LOITER, ROLL_ONLY_MASK
-from sitl.world import Circle
+from sitl.fastsim.world import Circle
 from tests.companion_sitl import config, north_mission, start
 
 MISSION = north_mission((200.0, 1000.0, 1400.0))

@@ -11,12 +11,12 @@ import pytest
 from companion.batch import EgoBatch
 from companion.config import load_config
 from companion.fusion.tracker import init_tracker
-from sitl import fastsim
-from sitl.evaluate import evaluate, symmetric_yaws
-from sitl.fastsim import SimSettings, run, take_lanes
-from sitl.metrics import collisions
-from sitl.scenarios import Table4, generate
-from sitl.world import Circle, Lane, build_world
+from sitl.fastsim import loop
+from sitl.fastsim.evaluate import evaluate, symmetric_yaws
+from sitl.fastsim.loop import SimSettings, run, take_lanes
+from sitl.fastsim.metrics import collisions
+from sitl.fastsim.scenarios import Table4, generate
+from sitl.fastsim.world import Circle, Lane, build_world
 
 LAYOUTS = Path(__file__).resolve().parents[1] / "examples" / "layouts"
 
@@ -101,8 +101,8 @@ def test_retiring_finished_lanes_changes_no_result(monkeypatch):
     keys, yaws = scen.noise_keys * 2, np.repeat(symmetric_yaws(cfg, np.radians([10.0, 35.0])),
                                                 8, axis=0)
     sizes = []
-    spy = fastsim.fusion_step
-    monkeypatch.setattr(fastsim, "fusion_step",
+    spy = loop.fusion_step
+    monkeypatch.setattr(loop, "fusion_step",
                         lambda st, fr, ego, t, c: sizes.append(ego.size) or spy(st, fr, ego, t, c))
     whole = run(world, cfg, keys, yaws, on_step=lambda *_: None)
     assert set(sizes) == {16}

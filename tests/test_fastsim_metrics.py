@@ -8,7 +8,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from companion.config import AvoidanceConfig
-from sitl.metrics import close_calls, collisions, lane_metric, summarise, zones
+from sitl.fastsim.metrics import close_calls, collisions, lane_metric, summarise, zones
 
 
 def test_zones_add_the_configured_surface_margins_to_each_radius():

@@ -9,8 +9,8 @@ import pytest
 
 from companion.batch import EgoBatch
 from companion.config import parse_config
-from sitl.sensors_sim import LaneNoise, SimSensor
-from sitl.world import Circle, Lane, build_world
+from sitl.fastsim.sensors import LaneNoise, SimSensor
+from sitl.fastsim.world import Circle, Lane, build_world
 
 
 def _sensor(**kw):

@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from sitl.world import Circle, Lane, build_world, cast_rays, centre_distance
+from sitl.fastsim.world import Circle, Lane, build_world, cast_rays, centre_distance
 
 
 def _one(c: Circle):

@@ -21,11 +21,11 @@ from companion.link.frames import ned_yaw_to_enu_rad
 from companion.measurement import Return
 from sitl import cli
 from sitl.devices.lw20_truth import LaserTruth, LayoutSensorError, attach_lw20, lw20_sensor
+from sitl.fastsim.world import Circle
 from sitl.flight.aircraft import AircraftState
 from sitl.mavsim.harness import Sitl, SitlConfig
 from sitl.mavsim.plane import MANUAL
 from sitl.mavsim.truth import obstacles_of
-from sitl.world import Circle
 
 LAYOUT = {"sensors": [{"id": "radar0", "kind": "radar"},
                       {"id": "fwd", "kind": "laser", "range_m": 100.0},

@@ -7,10 +7,10 @@ import math
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
+from sitl.fastsim.world import Circle
 from sitl.mavsim.harness import SitlConfig
 from sitl.mavsim.missions import MissionItem, deg_e7, home_item
 from sitl.mavsim.plane import AUTO, GUIDED, LOITER, MANUAL, RTL
-from sitl.world import Circle
 from tests.mavsim_helpers import (
     COMPID,
     SYSID,

@@ -25,9 +25,9 @@ import numpy as np
 from companion.config import Config, SensorConfig
 from companion.link.frames import ned_yaw_to_enu_rad
 from sitl.devices.lw20_emulator import LW20Device, LW20PtyEmulator
+from sitl.fastsim.world import Obstacles, cast_rays
 from sitl.flight.aircraft import AircraftState
 from sitl.mavsim.harness import Sitl
-from sitl.world import Obstacles, cast_rays
 
 LW20_KINDS = ("laser", "lidar")
 

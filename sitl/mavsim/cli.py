@@ -16,11 +16,11 @@ from pathlib import Path
 
 from companion.config import ConfigError, load_config
 from sitl.devices.lw20_truth import LayoutSensorError, attach_lw20, lw20_sensor
+from sitl.fastsim.world import Circle
 from sitl.mavsim.harness import Sitl, SitlConfig
 from sitl.mavsim.links import EndpointError
 from sitl.mavsim.missions import MissionFileError, load_mission
 from sitl.mavsim.plane import MODE_NAMES
-from sitl.world import Circle
 
 MODES_BY_NAME = {name: num for num, name in MODE_NAMES.items()}
 

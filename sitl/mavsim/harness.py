@@ -23,6 +23,7 @@ from pathlib import Path
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
+from sitl.fastsim.world import Circle
 from sitl.flight.aircraft import Aircraft, AircraftState
 from sitl.flight.sim import FlightSim
 from sitl.mavsim.flying import FlightControl
@@ -31,7 +32,6 @@ from sitl.mavsim.links import Channel, MemoryTransport, UdpTransport
 from sitl.mavsim.missions import MissionItem
 from sitl.mavsim.plane import AUTO, LOITER, MODE_NAMES, Home, PlaneParams, PlaneVehicle
 from sitl.mavsim.truth import TruthLog, obstacles_of
-from sitl.world import Circle
 
 DEFAULT_HOME = Home(38.7369, -9.1395, 0.0)
 GCS_SYSID = 255

@@ -20,8 +20,8 @@ from typing import IO
 
 import numpy as np
 
+from sitl.fastsim.world import Circle, Lane, Obstacles, build_world, centre_distance
 from sitl.flight.aircraft import AircraftState
-from sitl.world import Circle, Lane, Obstacles, build_world, centre_distance
 
 
 def obstacles_of(circles: tuple[Circle, ...]) -> Obstacles:

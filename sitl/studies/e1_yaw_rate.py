@@ -23,10 +23,10 @@ from typing import Any
 import numpy as np
 
 from companion.avoid.limits import coordinated_roll
-from sitl.fastsim import SimSettings, run
-from sitl.plots import save_trajectories, save_xy
+from sitl.fastsim.loop import SimSettings, run
+from sitl.fastsim.plots import save_trajectories, save_xy
+from sitl.fastsim.world import build_world
 from sitl.studies.encounter import encounter, study_config
-from sitl.world import build_world
 
 SPEEDS_MPS = tuple(float(v) for v in range(8, 16))
 LOW_DPS = 5.0

@@ -21,10 +21,10 @@ import numpy as np
 
 from companion.batch import EgoBatch, Guidance
 from companion.fusion.tracker import TrackerState
-from sitl.fastsim import SimSettings, run
-from sitl.plots import save_xy
+from sitl.fastsim.loop import SimSettings, run
+from sitl.fastsim.plots import save_xy
+from sitl.fastsim.world import build_world
 from sitl.studies.encounter import encounter, study_config
-from sitl.world import build_world
 
 MATRICES = ("unbiased", "standard", "identity")
 SCANS = 250

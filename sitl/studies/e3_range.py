@@ -12,7 +12,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from sitl.plots import save_trajectories
+from sitl.fastsim.plots import save_trajectories
 from sitl.studies.encounter import encounter, fly, outcome, study_config
 
 RANGES_M = (8.0, 10.0, 15.0, 20.0, 50.0, 120.0)

@@ -12,7 +12,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from sitl.plots import save_trajectories
+from sitl.fastsim.plots import save_trajectories
 from sitl.studies.encounter import encounter, fly, outcome, study_config
 
 FOVS_DEG = (0.0, 20.0, 30.0, 40.0, 52.0, 60.0, 66.0, 70.0, 80.0)

@@ -20,8 +20,8 @@ from typing import Any
 import numpy as np
 
 from companion.config import Config, parse_config
-from sitl.fastsim import RunResult, SimSettings, run
-from sitl.world import Circle, Lane, World, build_world
+from sitl.fastsim.loop import RunResult, SimSettings, run
+from sitl.fastsim.world import Circle, Lane, World, build_world
 
 OBSTACLE_RADIUS_M = 2.0
 ACTION_MARGIN_M = 20.0

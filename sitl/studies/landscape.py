@@ -14,9 +14,9 @@ from typing import Any
 import numpy as np
 
 from companion.config import load_config
-from sitl.evaluate import evaluate, symmetric_yaws
-from sitl.plots import save_xy
-from sitl.scenarios import generate
+from sitl.fastsim.evaluate import evaluate, symmetric_yaws
+from sitl.fastsim.plots import save_xy
+from sitl.fastsim.scenarios import generate
 
 LAYOUTS = Path(__file__).resolve().parents[2] / "examples" / "layouts"
 

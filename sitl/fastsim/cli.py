@@ -14,10 +14,10 @@ from pathlib import Path
 from typing import Any
 
 from companion.config import ConfigError, load_config
-from sitl.fastsim import SimSettings, layout_yaws, run
-from sitl.metrics import collisions, summarise
-from sitl.plots import save_trajectories
-from sitl.scenarios import generate
+from sitl.fastsim.loop import SimSettings, layout_yaws, run
+from sitl.fastsim.metrics import collisions, summarise
+from sitl.fastsim.plots import save_trajectories
+from sitl.fastsim.scenarios import generate
 from sitl.studies.e1_yaw_rate import SPEEDS_MPS, run_e1
 from sitl.studies.e2_conversion import run_e2
 from sitl.studies.e3_range import RANGES_M, run_e3

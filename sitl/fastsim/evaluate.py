@@ -14,9 +14,9 @@ from __future__ import annotations
 import numpy as np
 
 from companion.config import Config
-from sitl.fastsim import DEFAULT_SETTINGS, RunResult, SimSettings, run
-from sitl.metrics import Summary, Zones, summarise
-from sitl.scenarios import ScenarioSet
+from sitl.fastsim.loop import DEFAULT_SETTINGS, RunResult, SimSettings, run
+from sitl.fastsim.metrics import Summary, Zones, summarise
+from sitl.fastsim.scenarios import ScenarioSet
 
 
 def symmetric_yaws(cfg: Config, betas_rad: np.ndarray) -> np.ndarray:

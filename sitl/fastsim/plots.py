@@ -19,8 +19,8 @@ import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.patches import Circle
 
-from sitl.fastsim import RunResult
-from sitl.world import World
+from sitl.fastsim.loop import RunResult
+from sitl.fastsim.world import World
 
 
 def draw_lane(ax: Axes, world: World, result: RunResult, lane: int, dt: float,

@@ -1,7 +1,7 @@
 """The fast-time closed-loop simulator (DESIGN.md tier 1): many lanes in lock-step.
 
 Per step, for every lane at once:
-sensors (``sensors_sim``) -> ``companion.fusion.pipeline.fusion_step`` ->
+sensors (``sitl.fastsim.sensors``) -> ``companion.fusion.pipeline.fusion_step`` ->
 ``companion.avoid.guidance.guidance_step`` -> kinematics (constant V, heading moved
 towards the commanded course by ``companion.avoid.limits.limit_turn``) -> metrics.
 The core is called exactly as the aircraft calls it; nothing here re-implements it.
@@ -35,11 +35,11 @@ from companion.config import Config
 from companion.fusion.pipeline import fusion_step
 from companion.fusion.tracker import TrackerState, init_tracker
 from companion.rowwise import any_k
-from sitl.metrics import Zones, zones
-from sitl.sensors_sim import LaneNoise, SimSensor
-from sitl.world import World, centre_distance
+from sitl.fastsim.metrics import Zones, zones
+from sitl.fastsim.sensors import LaneNoise, SimSensor
+from sitl.fastsim.world import World, centre_distance
 
-DEFAULT_DT = 0.05  # s: 20 Hz guidance; see sensors_sim for how faster sensors are sampled
+DEFAULT_DT = 0.05  # s: 20 Hz guidance; see sensors.py for how faster sensors are sampled
 # Retire finished lanes once no more than this fraction of the live batch is still needed:
 # each cut copies every state once, so it is only worth it when a good share can go.
 _RETIRE_AT = 0.875

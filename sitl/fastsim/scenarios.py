@@ -33,9 +33,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from companion.config import Config
-from sitl.fastsim import DEFAULT_SETTINGS, SimSettings, run
-from sitl.metrics import collisions
-from sitl.world import Circle, Lane, World, build_world
+from sitl.fastsim.loop import DEFAULT_SETTINGS, SimSettings, run
+from sitl.fastsim.metrics import collisions
+from sitl.fastsim.world import Circle, Lane, World, build_world
 
 CAPACITY = 4  # obstacle slots per lane: at most 2 fixed + 2 moving
 MAX_ROUNDS = 100

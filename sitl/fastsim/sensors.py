@@ -36,7 +36,7 @@ import numpy as np
 from companion.avoid.limits import wrap_angle
 from companion.batch import EgoBatch, SensorFrameBatch
 from companion.config import SensorConfig
-from sitl.world import Obstacles, cast_rays
+from sitl.fastsim.world import Obstacles, cast_rays
 
 
 @dataclass(frozen=True)
