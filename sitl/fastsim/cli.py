@@ -84,8 +84,9 @@ def cmd_study(args: argparse.Namespace) -> int:
 
 
 def cmd_landscape(args: argparse.Namespace) -> int:
-    result = run_landscape(Path(args.out), args.set, n=args.n, seed=args.seed,
-                           step_deg=args.step, layout=args.layout)
+    layout = args.layout or args.layouts / f"set_{args.set}.yaml"
+    result = run_landscape(Path(args.out), layout, args.set, n=args.n, seed=args.seed,
+                           step_deg=args.step)
     _emit(result, args.json, f"landscape of set ({args.set}), {args.n} scenarios\n"
           f"{table(result['rows'])}\nfigure in {args.out}/")
     return 0
@@ -126,6 +127,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("landscape", help="metric f(β) of a symmetric set over β = 0...70°")
     p.add_argument("--set", default="a", choices=("a", "b", "c", "d"))
     p.add_argument("--layout", type=Path, help="override the set's layout file")
+    p.add_argument("--layouts", type=Path, default=Path("examples/layouts"),
+                   help="folder holding set_<x>.yaml (default examples/layouts, from the "
+                        "working directory)")
     p.add_argument("--n", type=_positive, default=50)
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--step", type=float, default=2.0, help="β grid step in degrees")

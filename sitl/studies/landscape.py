@@ -4,6 +4,9 @@ f(β) is Eq. 9 summed over one fixed, seeded set of n collision-leading scenario
 on a grid over [0°, 70°]; every β is judged on the same scenarios and noise (one
 lock-step batch of n x len(grid) lanes). It is multi-modal and noisy, which is why the
 study optimises it with a GA. Figure ``landscape_<set>.png``.
+
+The layout file is always passed in: the study sets live with the user's layouts
+(``examples/layouts/set_<x>.yaml`` in the repository), not inside the package.
 """
 
 from __future__ import annotations
@@ -18,12 +21,11 @@ from sitl.fastsim.evaluate import evaluate, symmetric_yaws
 from sitl.fastsim.plots import save_xy
 from sitl.fastsim.scenarios import generate
 
-LAYOUTS = Path(__file__).resolve().parents[2] / "examples" / "layouts"
 
-
-def run_landscape(out: Path, set_name: str = "a", n: int = 50, seed: int = 1,
-                  step_deg: float = 2.0, layout: Path | None = None) -> dict[str, Any]:
-    cfg = load_config(layout or LAYOUTS / f"set_{set_name}.yaml")
+def run_landscape(out: Path, layout: Path, set_name: str = "a", n: int = 50, seed: int = 1,
+                  step_deg: float = 2.0) -> dict[str, Any]:
+    """f(β) of the symmetric set in ``layout``; ``set_name`` labels the JSON and figure."""
+    cfg = load_config(layout)
     betas = np.arange(0.0, 70.0 + 1e-9, step_deg)
     scenarios = generate(n, seed, cfg)
     summaries, _ = evaluate(cfg, scenarios, symmetric_yaws(cfg, np.radians(betas)))
