@@ -1,15 +1,22 @@
-"""The ``sitl`` command: ground-side simulation, studies and the SITL autopilot."""
+"""The ``sitl`` command: ground-side simulation, studies and the SITL autopilot.
+
+The simulator needs the ``[sitl]`` extra (JSBSim, matplotlib); the aircraft's base install
+does not carry it, so without it the command says so in one line instead of a traceback.
+"""
 
 from __future__ import annotations
 
 import argparse
+import sys
 
-from sitl.fastsim import cli as fastsim_cli
-from sitl.mavsim import cli as mavsim_cli
+SITL_EXTRA = ("jsbsim", "matplotlib")
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="sitl", description=__doc__)
+    from sitl.fastsim import cli as fastsim_cli
+    from sitl.mavsim import cli as mavsim_cli
+
+    parser = argparse.ArgumentParser(prog="sitl", description=__doc__.split("\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
     fastsim_cli.register(sub)
     mavsim_cli.register(sub)
@@ -17,5 +24,17 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    try:
+        parser = build_parser()
+    except ModuleNotFoundError as exc:
+        if exc.name not in SITL_EXTRA:
+            raise
+        print(f"sitl: {exc.name} is not installed; the simulator needs the [sitl] extra "
+              "(pip install 'fixedwing-avoid[sitl]')", file=sys.stderr)
+        return 2
+    args = parser.parse_args(argv)
     return int(args.func(args))  # every subcommand sets func; argparse rejects the rest
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
