@@ -214,6 +214,7 @@ def scaled(speed, omega_dps):
 
 @pytest.mark.parametrize(("speed", "omega_dps", "diameter"),
                          [(8.0, 168.0, 4.0), (12.0, 168.0, 1.0), (15.0, 45.0, 2.0)])
+@pytest.mark.slow
 def test_closed_loop_passes_a_static_obstacle_outside_r_s_and_rejoins(speed, omega_dps, diameter):
     cfg = scaled(speed, omega_dps)
     d_min, traj, engaged, cross_track = fly(cfg, (150.0, 0.0, 0.0, 0.0), diameter)
@@ -255,6 +256,7 @@ def _crossing_pass(cfg: Config, from_right: bool):
 
 
 @pytest.mark.parametrize("from_right", [True, False])
+@pytest.mark.slow
 def test_closed_loop_crossing_obstacle_is_passed_behind(from_right):
     base = scaled(8.0, 168.0)
     cfg = replace(base, avoidance=replace(base.avoidance, swirl_side="cpa"))
@@ -267,6 +269,7 @@ def test_closed_loop_crossing_obstacle_is_passed_behind(from_right):
 
 
 @pytest.mark.parametrize("from_right", [True, False])
+@pytest.mark.slow
 def test_goal_mode_keeps_the_paper_rule_and_passes_in_front(from_right):
     """``swirl_side: goal`` is the geometric rule: the obstacle starts off to one side of the
     path, so the UAV turns away from that side, across the obstacle's path."""

@@ -43,6 +43,7 @@ def _assert_nothing_non_finite(sent):
 
 
 @pytest.mark.parametrize("steering", ["heading", "attitude"])
+@pytest.mark.slow
 def test_avoids_the_obstacle_then_hands_back_and_reaches_the_next_waypoint(steering):
     cfg = config(steering=steering)
     flight = _fly(cfg)
@@ -85,6 +86,7 @@ class _Void:
         pass
 
 
+@pytest.mark.slow
 def test_hand_back_comes_hand_back_s_after_the_last_threat():
     cfg = config(hand_back_s=4.0)
     flight = _fly(cfg)
@@ -97,6 +99,7 @@ def test_hand_back_comes_hand_back_s_after_the_last_threat():
     assert 4.0 < auto_t[0] - last_threat <= 4.0 + period + 1e-6
 
 
+@pytest.mark.slow
 def test_lost_position_stream_hands_back_to_auto_at_once():
     cfg = config(hand_back_s=30.0)  # only the failsafe can hand back within the flight
     state = {"engaged_t": None}
@@ -120,6 +123,7 @@ def test_lost_position_stream_hands_back_to_auto_at_once():
     assert health["failsafe_hand_backs"] == 1 and "no ego state" in health["failsafe"]
 
 
+@pytest.mark.slow
 def test_stale_radar_never_engages():
     cfg = config()
     flight = _fly(cfg, radar_on=lambda t: t < 20.0)  # silent long before the obstacle
@@ -128,6 +132,7 @@ def test_stale_radar_never_engages():
     assert "sensor radar0 stale" in flight.core.health(flight.sitl.t_s)["failsafe"]
 
 
+@pytest.mark.slow
 def test_radar_lost_while_avoiding_hands_back():
     cfg = config(hand_back_s=30.0)
     flight = _fly(cfg, radar_on=lambda t: t < 36.0)  # engagement starts at ~35 s
@@ -135,6 +140,7 @@ def test_radar_lost_while_avoiding_hands_back():
     assert flight.core.counts["failsafe_hand_backs"] == 1
 
 
+@pytest.mark.slow
 def test_a_pilot_mode_change_wins_and_the_companion_stops_steering():
     cfg = config(hand_back_s=3.0)
     flight, tick = start(cfg, MISSION, (OBSTACLE,))

@@ -5,13 +5,13 @@ from __future__ import annotations
 
 import json
 import math
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
 
 from sitl.cli import main
-
-LAYOUTS = Path(__file__).resolve().parents[1] / "examples" / "layouts"
 
 
 def _json(capsys, argv):
@@ -26,8 +26,9 @@ def _outcome_rows_are_consistent(rows):
         assert r["collision"] == (r["d_min_m"] < 2.0)
 
 
-def test_scenarios_json_and_plots(capsys, tmp_path):
-    argv = ["scenarios", "--layout", str(LAYOUTS / "set_c.yaml"), "--n", "3", "--seed", "4",
+@pytest.mark.slow
+def test_scenarios_json_and_plots(capsys, tmp_path, layouts):
+    argv = ["scenarios", "--layout", str(layouts / "set_c.yaml"), "--n", "3", "--seed", "4",
             "--json", "--plot", str(tmp_path)]
     d = _json(capsys, argv)
     assert set(d) == {"metric", "failures", "close_calls", "n", "success_rate"}
@@ -46,6 +47,7 @@ def test_scenarios_refuses_a_bad_layout(capsys, tmp_path):
     assert main(["scenarios", "--layout", str(tmp_path / "missing.yaml")]) == 2
 
 
+@pytest.mark.slow
 def test_study_e1_reduced(capsys, tmp_path):
     d = _json(capsys, ["study", "e1", "--speeds", "8,15", "--tol", "40", "--json",
                        "--out", str(tmp_path)])
@@ -59,6 +61,7 @@ def test_study_e1_reduced(capsys, tmp_path):
     assert (tmp_path / "e1" / "e1_yaw_rate.png").stat().st_size > 0
 
 
+@pytest.mark.slow
 def test_study_e2_reduced(capsys, tmp_path):
     rows = _json(capsys, ["study", "e2", "--runs", "6", "--scans", "40", "--json",
                           "--out", str(tmp_path)])["rows"]
@@ -72,6 +75,7 @@ def test_study_e2_reduced(capsys, tmp_path):
     ("e3", "--ranges", "range_m", "8,120", "e3_range.png"),
     ("e4", "--fovs", "fov_deg", "0,70", "e4_fov.png"),
 ])
+@pytest.mark.slow
 def test_study_e3_e4_reduced(capsys, tmp_path, name, flag, key, values, figure):
     rows = _json(capsys, ["study", name, flag, values, "--json", "--out", str(tmp_path)])["rows"]
     assert [r[key] for r in rows] == [float(v) for v in values.split(",")]
@@ -82,10 +86,32 @@ def test_study_e3_e4_reduced(capsys, tmp_path, name, flag, key, values, figure):
     assert (tmp_path / name / figure).exists()
 
 
-def test_landscape_reduced(capsys, tmp_path):
-    d = _json(capsys, ["landscape", "--set", "a", "--n", "4", "--step", "35", "--json",
-                       "--out", str(tmp_path)])
+@pytest.mark.slow
+def test_landscape_reduced(capsys, tmp_path, layouts):
+    d = _json(capsys, ["landscape", "--set", "a", "--layouts", str(layouts), "--n", "4",
+                       "--step", "35", "--json", "--out", str(tmp_path)])
     assert [r["beta_deg"] for r in d["rows"]] == [0.0, 35.0, 70.0]
     assert all(r["n"] == 4 for r in d["rows"])
     assert len({r["metric"] for r in d["rows"]}) > 1  # β changes what the lasers see
     assert (tmp_path / "landscape_a.png").exists()
+
+
+def test_landscape_reads_the_set_from_the_layouts_folder_it_is_given(capsys, tmp_path):
+    """No layout is looked up inside the package: a folder without set_b.yaml is a
+    one-line error (exit 2) naming the file it tried."""
+    assert main(["landscape", "--set", "b", "--layouts", str(tmp_path), "--n", "1"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("sitl landscape: ") and "set_b.yaml" in err and err[-1] == "\n"
+
+
+@pytest.mark.parametrize("missing", ["jsbsim", "matplotlib"])
+def test_without_the_sitl_extra_the_command_says_so_in_one_line(missing):
+    """The aircraft's base install has no JSBSim or matplotlib: ``sitl`` names the extra."""
+    code = (f"import sys; sys.modules[{missing!r}] = None\n"
+            "from sitl.cli import main; raise SystemExit(main(['scenarios', '--help']))")
+    root = Path(__file__).resolve().parents[1]
+    done = subprocess.run([sys.executable, "-c", code], cwd=root, capture_output=True,
+                          text=True, timeout=120)
+    assert done.returncode == 2
+    assert done.stderr == (f"sitl: {missing} is not installed; the simulator needs the [sitl] "
+                           "extra (pip install 'fixedwing-avoid[sitl]')\n")

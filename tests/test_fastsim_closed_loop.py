@@ -3,13 +3,10 @@ runs are deterministic, and a lane of a batch equals the same lane run alone."""
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 
 from companion.batch import EgoBatch
-from companion.config import load_config
 from companion.fusion.tracker import init_tracker
 from sitl.fastsim import loop
 from sitl.fastsim.evaluate import evaluate, symmetric_yaws
@@ -17,8 +14,6 @@ from sitl.fastsim.loop import SimSettings, run, take_lanes
 from sitl.fastsim.metrics import collisions
 from sitl.fastsim.scenarios import Table4, generate
 from sitl.fastsim.world import Circle, Lane, build_world
-
-LAYOUTS = Path(__file__).resolve().parents[1] / "examples" / "layouts"
 
 
 def _ahead():
@@ -28,9 +23,10 @@ def _ahead():
                         Lane((Circle(70, 0, 0.5),), ((400, 0),), 15.0)])
 
 
-@pytest.mark.parametrize("layout", ["laser_forward.yaml", "radar_forward.yaml"])
-def test_a_static_obstacle_dead_ahead_is_avoided(layout):
-    cfg = load_config(LAYOUTS / layout)
+@pytest.mark.parametrize("name", [pytest.param("laser_forward.yaml", marks=pytest.mark.slow),
+                                  "radar_forward.yaml"])
+def test_a_static_obstacle_dead_ahead_is_avoided(layout, name):
+    cfg = layout(name)
     world = _ahead()
     keys = np.random.SeedSequence(1).spawn(3)
     blind = run(world, cfg, keys, settings=SimSettings(avoid=False))
@@ -42,8 +38,8 @@ def test_a_static_obstacle_dead_ahead_is_avoided(layout):
     assert np.all(res.t_end < 20.0)  # every lane finished: obstacle passed
 
 
-def test_generated_scenarios_collide_without_avoidance_and_follow_table4():
-    cfg = load_config(LAYOUTS / "set_c.yaml")
+def test_generated_scenarios_collide_without_avoidance_and_follow_table4(layout):
+    cfg = layout("set_c.yaml")
     scen = generate(12, 3, cfg)
     blind = run(scen.world, cfg, scen.noise_keys, settings=SimSettings(avoid=False))
     assert collisions(blind.d_min, blind.zones, blind.valid).all()
@@ -58,8 +54,9 @@ def test_generated_scenarios_collide_without_avoidance_and_follow_table4():
     assert set(scen.shapes) <= set(spec.shapes)
 
 
-def test_scenario_sets_are_fixed_by_the_seed_and_prefix_stable():
-    cfg = load_config(LAYOUTS / "set_a.yaml")
+@pytest.mark.slow
+def test_scenario_sets_are_fixed_by_the_seed_and_prefix_stable(layout):
+    cfg = layout("set_a.yaml")
     a, b, c = generate(8, 11, cfg), generate(8, 11, cfg), generate(4, 11, cfg)
     assert np.array_equal(a.world.obstacles.p0, b.world.obstacles.p0)
     assert np.array_equal(a.world.obstacles.p0[:4], c.world.obstacles.p0)
@@ -69,8 +66,8 @@ def test_scenario_sets_are_fixed_by_the_seed_and_prefix_stable():
     assert sa[0].metric == sb[0].metric
 
 
-def test_a_lane_of_a_layout_batch_equals_that_lane_run_alone():
-    cfg = load_config(LAYOUTS / "set_c.yaml")
+def test_a_lane_of_a_layout_batch_equals_that_lane_run_alone(layout):
+    cfg = layout("set_c.yaml")
     scen = generate(5, 2, cfg)
     yaws = symmetric_yaws(cfg, np.radians([10.0, 35.0]))
     summaries, batch = evaluate(cfg, scen, yaws)
@@ -83,8 +80,8 @@ def test_a_lane_of_a_layout_batch_equals_that_lane_run_alone():
     assert not np.array_equal(batch.d_min[:5], batch.d_min[5:])
 
 
-def test_bad_lane_inputs_are_rejected():
-    cfg = load_config(LAYOUTS / "set_c.yaml")
+def test_bad_lane_inputs_are_rejected(layout):
+    cfg = layout("set_c.yaml")
     world = _ahead()
     with pytest.raises(ValueError, match="noise key"):
         run(world, cfg, [np.random.SeedSequence(1)])
@@ -92,10 +89,11 @@ def test_bad_lane_inputs_are_rejected():
         run(world, cfg, np.random.SeedSequence(1).spawn(3), np.zeros((3, 1)))
 
 
-def test_retiring_finished_lanes_changes_no_result(monkeypatch):
+@pytest.mark.slow
+def test_retiring_finished_lanes_changes_no_result(monkeypatch, layout):
     """A run retires done lanes from its batch; a run with a hook never does. Both agree
     bit for bit, metrics, end times and (recorded) trajectories."""
-    cfg = load_config(LAYOUTS / "set_c.yaml")
+    cfg = layout("set_c.yaml")
     scen = generate(8, 2, cfg)
     world = scen.world.take(np.tile(np.arange(8), 2))
     keys, yaws = scen.noise_keys * 2, np.repeat(symmetric_yaws(cfg, np.radians([10.0, 35.0])),
@@ -117,8 +115,8 @@ def test_retiring_finished_lanes_changes_no_result(monkeypatch):
     assert np.array_equal(a.engaged, b.engaged) and np.array_equal(a.d_min, b.d_min)
 
 
-def test_take_lanes_cuts_every_lane_field_and_keeps_the_memory_layout():
-    cfg = load_config(LAYOUTS / "set_c.yaml")
+def test_take_lanes_cuts_every_lane_field_and_keeps_the_memory_layout(layout):
+    cfg = layout("set_c.yaml")
     state = init_tracker(5, cfg, len(cfg.sensors))
     idx = np.array([3, 1, 3])
     cut = take_lanes(state, idx)

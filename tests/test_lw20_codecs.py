@@ -167,6 +167,7 @@ requests = st.builds(
 
 
 @given(requests)
+@pytest.mark.slow
 def test_request_round_trip(req: mmi.MmiRequest) -> None:
     assert mmi.parse_request(req.encode()) == req
 
