@@ -4,7 +4,7 @@ One call runs every layout on every scenario as one lock-step batch (lanes order
 layout-major: lane l*n + j is layout l on scenario j), with scenario j's noise key on
 all its lanes (common random numbers: layouts differ only by their layout).
 
-Symmetric sets (spec §9 E5): a layout file's sensors mounted left of the nose (yaw > 0)
+Symmetric sets (docs/model.md §9 E5): a layout file's sensors mounted left of the nose (yaw > 0)
 take +β, those right of it (yaw < 0) take −β, and a forward sensor (yaw = 0) stays
 fixed; ``symmetric_yaws`` builds the (L, S) yaw array for a list of β.
 """

@@ -1,4 +1,4 @@
-"""The fast-time closed-loop simulator (DESIGN.md tier 1): many lanes in lock-step.
+"""The fast-time closed-loop simulator (docs/architecture.md tier 1): many lanes in lock-step.
 
 Per step, for every lane at once:
 sensors (``sitl.fastsim.sensors``) -> ``companion.fusion.pipeline.fusion_step`` ->

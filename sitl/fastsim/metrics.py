@@ -12,7 +12,8 @@ d_min(i) is the smallest distance from the UAV to the obstacle *centre* over the
 A collision is d_min < R_c, a close call d_min < R_s (collisions included: a close call
 is any breach of the safety zone). A scenario fails when any of its obstacles collides.
 
-Eq. 9 (model.md §9): f = Σ_j Σ_i ( −d_min + φ₁ max(R_s − d_min, 0)² + φ₂ max(R_c − d_min, 0)² )
+Eq. 9 (docs/model.md §9):
+f = Σ_j Σ_i ( −d_min + φ₁ max(R_s − d_min, 0)² + φ₂ max(R_c − d_min, 0)² )
 with φ₁ = 10, φ₂ = 50, summed over the valid obstacles i of every scenario j.
 """
 

@@ -1,4 +1,4 @@
-"""Random collision-leading scenarios (spec model.md §10, the study's Table 4).
+"""Random collision-leading scenarios (docs/model.md §10, the study's Table 4).
 
 A scenario set is fixed by ``(seed, n)``: scenario j is drawn from its own child of
 ``SeedSequence(seed)``, so it is the same whatever ``n`` is, and every candidate layout is

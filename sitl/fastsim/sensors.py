@@ -4,7 +4,7 @@ Each layout slot becomes a ``SimSensor`` that produces, per sim step, exactly th
 fusion consumes (``companion/batch.py``): ranges in the sensor's polar frame, NaN for no
 return, a ``fresh`` mask, and the per-lane mount yaw (lanes may carry different layouts).
 
-Models (spec model.md §2, math.md §0):
+Models (docs/model.md §2, docs/maths.md §0):
 - fixed laser: one beam on the boresight, 0.3° divergence (``fov_rad``), first surface
   hit within range (``world.cast_rays``);
 - scanning LIDAR: one beam (its centre ray) every ``angular_step_rad`` across ``fov_rad``

@@ -1,4 +1,4 @@
-"""E1, yaw-rate capability vs speed (model.md §9): head-on, an obstacle of radius 2 m
+"""E1, yaw-rate capability vs speed (docs/model.md §9): head-on, an obstacle of radius 2 m
 (safety margin 2 m: R_s = 4 m) flying at the UAV's own speed towards it; forward RADAR,
 50° FOV, 120 m.
 

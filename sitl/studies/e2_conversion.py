@@ -1,4 +1,4 @@
-"""E2, radar conversion accuracy (model.md §9): head-on, UAV 8 m/s, obstacle 10 m/s;
+"""E2, radar conversion accuracy (docs/model.md §9): head-on, UAV 8 m/s, obstacle 10 m/s;
 RADAR 100 m, 50° FOV, 0.22 m accuracy at 90 Hz; 100 Monte-Carlo runs for each of the
 unbiased conversion (Mo 1998), the standard conversion and the identity matrix as R.
 

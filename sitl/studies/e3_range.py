@@ -1,4 +1,4 @@
-"""E3, sensor range (model.md §9): head-on, obstacle 10 m/s, radius 2 m, R_s 4 m, UAV 8 m/s,
+"""E3, sensor range (docs/model.md §9): head-on, obstacle 10 m/s, radius 2 m, R_s 4 m, UAV 8 m/s,
 one forward RADAR with a 50° FOV, its range swept from 8 m to 120 m.
 
 Each range is one closed-loop run with the same noise seed; the row says how close the

@@ -1,4 +1,4 @@
-"""E4, sensor FOV (model.md §9): 60° angled collision course, obstacle 12 m/s (radius 2 m,
+"""E4, sensor FOV (docs/model.md §9): 60° angled collision course, obstacle 12 m/s (radius 2 m,
 R_s 4 m), UAV 8 m/s, one forward LIDAR (a range every 0.5°, 100 m, 50 Hz, diameter
 filter G from p = 0.99, n = 20); FOV 0° is the fixed single-beam laser (388 Hz).
 

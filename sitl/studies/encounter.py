@@ -6,7 +6,7 @@ reaches at t_c, flying at ``angle`` off head-on (0 = straight at the UAV, 60 = t
 E4 angled course, from the front right). t_c is chosen so the obstacle starts 30 m beyond
 the longest sensor range, so every run begins with nothing in view.
 
-Study zones (model.md §9, E1 and E3: radius 2 m, safety radius 4 m): margins from the
+Study zones (docs/model.md §9, E1 and E3: radius 2 m, safety radius 4 m): margins from the
 surface r_c = 0 (R_c is the obstacle circle), r_s = 2 m (R_s = 4 m) and an action
 margin r_a = ``ACTION_MARGIN_M`` (the study gives none; it must exceed the distance
 flown while turning away at closing speed, or no sensor range could matter).

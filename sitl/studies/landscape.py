@@ -1,4 +1,4 @@
-"""The metric landscape f(β) of a symmetric sensor set (model.md §9, E5).
+"""The metric landscape f(β) of a symmetric sensor set (docs/model.md §9, E5).
 
 f(β) is Eq. 9 summed over one fixed, seeded set of n collision-leading scenarios, for β
 on a grid over [0°, 70°]; every β is judged on the same scenarios and noise (one
