@@ -15,10 +15,12 @@ SITL_EXTRA = ("jsbsim", "matplotlib")
 def build_parser() -> argparse.ArgumentParser:
     from sitl.fastsim import cli as fastsim_cli
     from sitl.mavsim import cli as mavsim_cli
+    from sitl.studies import cli as studies_cli
 
     parser = argparse.ArgumentParser(prog="sitl", description=__doc__.split("\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
     fastsim_cli.register(sub)
+    studies_cli.register(sub)
     mavsim_cli.register(sub)
     return parser
 

@@ -1,7 +1,9 @@
-"""``sitl scenarios``, ``sitl study`` and ``sitl landscape``: the fast-time simulator's commands.
+"""``sitl scenarios``: the fast-time simulator's command, and the helpers every ``sitl``
+command of the ground side shares (argument types, JSON or table output, the one-line
+error guard).
 
-Registered on the ``sitl`` parser by ``register``; each handler prints a table (or one
-JSON object with ``--json``) and writes its figures under ``out/`` unless told otherwise.
+Registered on the ``sitl`` parser by ``register``; the handler prints a table (or one
+JSON object with ``--json``) and writes its figures only when asked (``--plot``).
 Bad input (a missing or invalid layout file, a bad size) exits with code 2 and a message.
 """
 
@@ -10,6 +12,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -18,30 +21,32 @@ from sitl.fastsim.loop import SimSettings, layout_yaws, run
 from sitl.fastsim.metrics import collisions, summarise
 from sitl.fastsim.plots import save_trajectories
 from sitl.fastsim.scenarios import generate
-from sitl.studies.e1_yaw_rate import SPEEDS_MPS, run_e1
-from sitl.studies.e2_conversion import run_e2
-from sitl.studies.e3_range import RANGES_M, run_e3
-from sitl.studies.e4_fov import FOVS_DEG, run_e4
-from sitl.studies.encounter import table
-from sitl.studies.landscape import run_landscape
+
+Handler = Callable[[argparse.Namespace], int]
 
 
-def _floats(text: str) -> tuple[float, ...]:
-    try:
-        return tuple(float(v) for v in text.split(",") if v.strip())
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {text!r}") from exc
-
-
-def _positive(text: str) -> int:
+def positive_int(text: str) -> int:
+    """argparse type: an integer ≥ 1."""
     v = int(text)
     if v < 1:
         raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
     return v
 
 
-def _emit(result: dict[str, Any], as_json: bool, text: str) -> None:
+def emit(result: dict[str, Any], as_json: bool, text: str) -> None:
+    """Print the result as one JSON object, or the human-readable text."""
     print(json.dumps(result) if as_json else text)
+
+
+def guarded(handler: Handler) -> Handler:
+    """Turn a bad config or a missing file into one line on stderr and exit code 2."""
+    def wrapped(args: argparse.Namespace) -> int:
+        try:
+            return handler(args)
+        except (ConfigError, OSError) as exc:
+            print(f"sitl {args.command}: {exc}", file=sys.stderr)
+            return 2
+    return wrapped
 
 
 def cmd_scenarios(args: argparse.Namespace) -> int:
@@ -65,74 +70,16 @@ def cmd_scenarios(args: argparse.Namespace) -> int:
                       f"close calls     {d['close_calls']}/{d['n']}",
                       f"success rate    {d['success_rate']:.3f}"]
                      + ([f"figures in {args.plot}/"] if args.plot is not None else []))
-    _emit(d, args.json, text)
+    emit(d, args.json, text)
     return 0
-
-
-def cmd_study(args: argparse.Namespace) -> int:
-    out = Path(args.out) / args.name
-    if args.name == "e1":
-        result = run_e1(out, speeds=args.speeds or SPEEDS_MPS, tol_dps=args.tol)
-    elif args.name == "e2":
-        result = run_e2(out, runs=args.runs, scans=args.scans)
-    elif args.name == "e3":
-        result = run_e3(out, ranges=args.ranges or RANGES_M)
-    else:
-        result = run_e4(out, fovs=args.fovs or FOVS_DEG)
-    _emit(result, args.json, f"study {args.name}\n{table(result['rows'])}\nfigures in {out}/")
-    return 0
-
-
-def cmd_landscape(args: argparse.Namespace) -> int:
-    layout = args.layout or args.layouts / f"set_{args.set}.yaml"
-    result = run_landscape(Path(args.out), layout, args.set, n=args.n, seed=args.seed,
-                           step_deg=args.step)
-    _emit(result, args.json, f"landscape of set ({args.set}), {args.n} scenarios\n"
-          f"{table(result['rows'])}\nfigure in {args.out}/")
-    return 0
-
-
-def _guard(handler):
-    def wrapped(args: argparse.Namespace) -> int:
-        try:
-            return handler(args)
-        except (ConfigError, OSError) as exc:
-            print(f"sitl {args.command}: {exc}", file=sys.stderr)
-            return 2
-    return wrapped
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    """Add the fast-time commands to the ``sitl`` parser's subcommands."""
+    """Add ``scenarios`` to the ``sitl`` parser's subcommands."""
     p = sub.add_parser("scenarios", help="run a seeded set of random collision-leading scenarios")
     p.add_argument("--layout", required=True, type=Path, help="layout/config YAML")
-    p.add_argument("--n", type=_positive, default=50)
+    p.add_argument("--n", type=positive_int, default=50)
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--json", action="store_true")
     p.add_argument("--plot", metavar="DIR", help="write one trajectory PNG per scenario")
-    p.set_defaults(func=_guard(cmd_scenarios))
-
-    p = sub.add_parser("study", help="run one of the study's experiments E1-E4")
-    p.add_argument("name", choices=("e1", "e2", "e3", "e4"))
-    p.add_argument("--json", action="store_true")
-    p.add_argument("--out", default="out/study", help="figure folder (default out/study)")
-    p.add_argument("--speeds", type=_floats, help="e1: speeds in m/s (default 8,...,15)")
-    p.add_argument("--tol", type=float, default=1.0, help="e1: ω bisection tolerance, °/s")
-    p.add_argument("--runs", type=_positive, default=100, help="e2: Monte-Carlo runs")
-    p.add_argument("--scans", type=_positive, default=250, help="e2: scans per run")
-    p.add_argument("--ranges", type=_floats, help="e3: sensor ranges in m")
-    p.add_argument("--fovs", type=_floats, help="e4: FOVs in degrees (0 = fixed laser)")
-    p.set_defaults(func=_guard(cmd_study))
-
-    p = sub.add_parser("landscape", help="metric f(β) of a symmetric set over β = 0...70°")
-    p.add_argument("--set", default="a", choices=("a", "b", "c", "d"))
-    p.add_argument("--layout", type=Path, help="override the set's layout file")
-    p.add_argument("--layouts", type=Path, default=Path("examples/layouts"),
-                   help="folder holding set_<x>.yaml (default examples/layouts, from the "
-                        "working directory)")
-    p.add_argument("--n", type=_positive, default=50)
-    p.add_argument("--seed", type=int, default=1)
-    p.add_argument("--step", type=float, default=2.0, help="β grid step in degrees")
-    p.add_argument("--json", action="store_true")
-    p.add_argument("--out", default="out/landscape")
-    p.set_defaults(func=_guard(cmd_landscape))
+    p.set_defaults(func=guarded(cmd_scenarios))
