@@ -1,4 +1,4 @@
-"""E2, radar conversion accuracy (model.md §9): head-on, UAV 8 m/s, obstacle 10 m/s;
+"""E2, radar conversion accuracy (docs/model.md §9): head-on, UAV 8 m/s, obstacle 10 m/s;
 RADAR 100 m, 50° FOV, 0.22 m accuracy at 90 Hz; 100 Monte-Carlo runs for each of the
 unbiased conversion (Mo 1998), the standard conversion and the identity matrix as R.
 
@@ -21,10 +21,10 @@ import numpy as np
 
 from companion.batch import EgoBatch, Guidance
 from companion.fusion.tracker import TrackerState
-from sitl.fastsim import SimSettings, run
-from sitl.plots import save_xy
+from sitl.fastsim.loop import SimSettings, run
+from sitl.fastsim.plots import save_xy
+from sitl.fastsim.world import build_world
 from sitl.studies.encounter import encounter, study_config
-from sitl.world import build_world
 
 MATRICES = ("unbiased", "standard", "identity")
 SCANS = 250

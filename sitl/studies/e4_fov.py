@@ -1,4 +1,4 @@
-"""E4, sensor FOV (model.md §9): 60° angled collision course, obstacle 12 m/s (radius 2 m,
+"""E4, sensor FOV (docs/model.md §9): 60° angled collision course, obstacle 12 m/s (radius 2 m,
 R_s 4 m), UAV 8 m/s, one forward LIDAR (a range every 0.5°, 100 m, 50 Hz, diameter
 filter G from p = 0.99, n = 20); FOV 0° is the fixed single-beam laser (388 Hz).
 
@@ -12,7 +12,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from sitl.plots import save_trajectories
+from sitl.fastsim.plots import save_trajectories
 from sitl.studies.encounter import encounter, fly, outcome, study_config
 
 FOVS_DEG = (0.0, 20.0, 30.0, 40.0, 52.0, 60.0, 66.0, 70.0, 80.0)

@@ -6,7 +6,7 @@ reaches at t_c, flying at ``angle`` off head-on (0 = straight at the UAV, 60 = t
 E4 angled course, from the front right). t_c is chosen so the obstacle starts 30 m beyond
 the longest sensor range, so every run begins with nothing in view.
 
-Study zones (model.md §9, E1 and E3: radius 2 m, safety radius 4 m): margins from the
+Study zones (docs/model.md §9, E1 and E3: radius 2 m, safety radius 4 m): margins from the
 surface r_c = 0 (R_c is the obstacle circle), r_s = 2 m (R_s = 4 m) and an action
 margin r_a = ``ACTION_MARGIN_M`` (the study gives none; it must exceed the distance
 flown while turning away at closing speed, or no sensor range could matter).
@@ -20,8 +20,8 @@ from typing import Any
 import numpy as np
 
 from companion.config import Config, parse_config
-from sitl.fastsim import RunResult, SimSettings, run
-from sitl.world import Circle, Lane, World, build_world
+from sitl.fastsim.loop import RunResult, SimSettings, run
+from sitl.fastsim.world import Circle, Lane, World, build_world
 
 OBSTACLE_RADIUS_M = 2.0
 ACTION_MARGIN_M = 20.0

@@ -1,4 +1,4 @@
-"""Random collision-leading scenarios (spec model.md §10, the study's Table 4).
+"""Random collision-leading scenarios (docs/model.md §10, the study's Table 4).
 
 A scenario set is fixed by ``(seed, n)``: scenario j is drawn from its own child of
 ``SeedSequence(seed)``, so it is the same whatever ``n`` is, and every candidate layout is
@@ -33,9 +33,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from companion.config import Config
-from sitl.fastsim import DEFAULT_SETTINGS, SimSettings, run
-from sitl.metrics import collisions
-from sitl.world import Circle, Lane, World, build_world
+from sitl.fastsim.loop import DEFAULT_SETTINGS, SimSettings, run
+from sitl.fastsim.metrics import collisions
+from sitl.fastsim.world import Circle, Lane, World, build_world
 
 CAPACITY = 4  # obstacle slots per lane: at most 2 fixed + 2 moving
 MAX_ROUNDS = 100

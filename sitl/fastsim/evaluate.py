@@ -4,7 +4,7 @@ One call runs every layout on every scenario as one lock-step batch (lanes order
 layout-major: lane l*n + j is layout l on scenario j), with scenario j's noise key on
 all its lanes (common random numbers: layouts differ only by their layout).
 
-Symmetric sets (spec §9 E5): a layout file's sensors mounted left of the nose (yaw > 0)
+Symmetric sets (docs/model.md §9 E5): a layout file's sensors mounted left of the nose (yaw > 0)
 take +β, those right of it (yaw < 0) take −β, and a forward sensor (yaw = 0) stays
 fixed; ``symmetric_yaws`` builds the (L, S) yaw array for a list of β.
 """
@@ -14,9 +14,9 @@ from __future__ import annotations
 import numpy as np
 
 from companion.config import Config
-from sitl.fastsim import DEFAULT_SETTINGS, RunResult, SimSettings, run
-from sitl.metrics import Summary, Zones, summarise
-from sitl.scenarios import ScenarioSet
+from sitl.fastsim.loop import DEFAULT_SETTINGS, RunResult, SimSettings, run
+from sitl.fastsim.metrics import Summary, Zones, summarise
+from sitl.fastsim.scenarios import ScenarioSet
 
 
 def symmetric_yaws(cfg: Config, betas_rad: np.ndarray) -> np.ndarray:

@@ -1,0 +1,85 @@
+"""``sitl scenarios``: the fast-time simulator's command, and the helpers every ``sitl``
+command of the ground side shares (argument types, JSON or table output, the one-line
+error guard).
+
+Registered on the ``sitl`` parser by ``register``; the handler prints a table (or one
+JSON object with ``--json``) and writes its figures only when asked (``--plot``).
+Bad input (a missing or invalid layout file, a bad size) exits with code 2 and a message.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from companion.config import ConfigError, load_config
+from sitl.fastsim.loop import SimSettings, layout_yaws, run
+from sitl.fastsim.metrics import collisions, summarise
+from sitl.fastsim.plots import save_trajectories
+from sitl.fastsim.scenarios import generate
+
+Handler = Callable[[argparse.Namespace], int]
+
+
+def positive_int(text: str) -> int:
+    """argparse type: an integer ≥ 1."""
+    v = int(text)
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
+    return v
+
+
+def emit(result: dict[str, Any], as_json: bool, text: str) -> None:
+    """Print the result as one JSON object, or the human-readable text."""
+    print(json.dumps(result) if as_json else text)
+
+
+def guarded(handler: Handler) -> Handler:
+    """Turn a bad config or a missing file into one line on stderr and exit code 2."""
+    def wrapped(args: argparse.Namespace) -> int:
+        try:
+            return handler(args)
+        except (ConfigError, OSError) as exc:
+            print(f"sitl {args.command}: {exc}", file=sys.stderr)
+            return 2
+    return wrapped
+
+
+def cmd_scenarios(args: argparse.Namespace) -> int:
+    cfg = load_config(args.layout)
+    scen = generate(args.n, args.seed, cfg)
+    res = run(scen.world, cfg, scen.noise_keys, layout_yaws(cfg, scen.n),
+              SimSettings(record=args.plot is not None))
+    summary = summarise(res.d_min, res.zones, res.valid)
+    if args.plot is not None:
+        failed = collisions(res.d_min, res.zones, res.valid)
+        for j in range(scen.n):
+            verdict = "COLLISION" if failed[j] else "avoided"
+            save_trajectories(Path(args.plot) / f"scenario_{j:03d}.png",
+                              [(scen.world, res, j, None)], SimSettings().dt,
+                              f"{Path(args.layout).name}, seed {args.seed}, scenario {j} "
+                              f"({scen.shapes[j]}, V {scen.world.speed[j]:.1f} m/s): {verdict}")
+    d = summary.as_dict()
+    text = "\n".join([f"layout {args.layout}, {scen.n} scenarios, seed {args.seed}",
+                      f"metric (Eq. 9)  {d['metric']:.3f}",
+                      f"failures        {d['failures']}/{d['n']}",
+                      f"close calls     {d['close_calls']}/{d['n']}",
+                      f"success rate    {d['success_rate']:.3f}"]
+                     + ([f"figures in {args.plot}/"] if args.plot is not None else []))
+    emit(d, args.json, text)
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add ``scenarios`` to the ``sitl`` parser's subcommands."""
+    p = sub.add_parser("scenarios", help="run a seeded set of random collision-leading scenarios")
+    p.add_argument("--layout", required=True, type=Path, help="layout/config YAML")
+    p.add_argument("--n", type=positive_int, default=50)
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--json", action="store_true")
+    p.add_argument("--plot", metavar="DIR", help="write one trajectory PNG per scenario")
+    p.set_defaults(func=guarded(cmd_scenarios))
