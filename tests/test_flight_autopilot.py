@@ -10,12 +10,12 @@ from hypothesis import strategies as st
 
 from sitl.flight.aircraft import Aircraft, AircraftState
 from sitl.flight.autopilot import (
-    AutopilotParams,
     G,
     LowLevelAutopilot,
     bank_limit_for_lateral_accel,
     wrap_pi,
 )
+from sitl.flight.params import ArduPlaneParams
 from sitl.flight.sim import FlightSim
 
 
@@ -32,7 +32,7 @@ def test_non_finite_targets_are_rejected(setter: str) -> None:
 
 
 def test_targets_are_clamped_to_the_envelope() -> None:
-    p = AutopilotParams()
+    p = ArduPlaneParams()
     ap = LowLevelAutopilot(p)
     ap.set_airspeed(60.0)
     ap.set_roll(math.radians(80.0))
@@ -203,7 +203,7 @@ def test_turbulence_is_reproducible_per_seed() -> None:
 
 def test_load_factor_limits_the_bank_at_low_airspeed() -> None:
     """ArduPlane's update_load_factor: at V_min only 25 degrees, more as (V/V_min)^2 grows."""
-    p = AutopilotParams()
+    p = ArduPlaneParams()
     ap = LowLevelAutopilot(p)
     slow = _level(p.airspeed_min_mps)
     ap.reset(slow, None)

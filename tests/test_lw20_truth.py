@@ -1,4 +1,4 @@
-"""The LW20/C emulator fed by the SITL's truth (sitl/devices/lw20_truth.py) and its CLI.
+"""The LW20/C emulator fed by the SITL's truth (sitl/mavsim/lw20_truth.py) and its CLI.
 
 The ray must leave the aircraft's true position along body yaw + mount yaw (+ a servo
 bearing) and stop at the nearest obstacle surface, as every simulated device sees it.
@@ -20,9 +20,9 @@ from companion.drivers.lw20.driver import LW20Driver, LW20Settings
 from companion.link.frames import ned_yaw_to_enu_rad
 from companion.measurement import Return
 from sitl import cli
-from sitl.devices.lw20_truth import LaserTruth, LayoutSensorError, attach_lw20, lw20_sensor
 from sitl.flight.aircraft import AircraftState
 from sitl.mavsim.harness import Sitl, SitlConfig
+from sitl.mavsim.lw20_truth import LaserTruth, LayoutSensorError, attach_lw20, lw20_sensor
 from sitl.mavsim.plane import MANUAL
 from sitl.mavsim.truth import obstacles_of
 from sitl.world import Circle

@@ -9,7 +9,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from sitl.mavsim.harness import SitlConfig
 from sitl.mavsim.missions import MissionItem, deg_e7, home_item
-from sitl.mavsim.plane import AUTO, GUIDED, LOITER, MANUAL, RTL
+from sitl.mavsim.plane import AUTO, FBWA, GUIDED, INITIALISING, LOITER, MANUAL, RTL
 from sitl.world import Circle
 from tests.mavsim_helpers import (
     COMPID,
@@ -66,7 +66,10 @@ def test_heartbeat_identifies_a_fixed_wing_arduplane():
         assert heartbeat_mode(sitl, gcs) == mode
     assert set_mode(sitl, gcs, AUTO) == mav.MAV_RESULT_ACCEPTED
     assert heartbeat_mode(sitl, gcs) == RTL  # AUTO with no mission: Plane goes home
-    assert set_mode(sitl, gcs, 5) == mav.MAV_RESULT_FAILED  # FBWA is not emulated
+    assert set_mode(sitl, gcs, FBWA) == mav.MAV_RESULT_ACCEPTED  # a pilot mode
+    assert heartbeat_mode(sitl, gcs) == FBWA
+    assert set_mode(sitl, gcs, mav.PLANE_MODE_CRUISE) == mav.MAV_RESULT_FAILED  # not emulated
+    assert set_mode(sitl, gcs, INITIALISING) == mav.MAV_RESULT_FAILED  # never selectable
     assert command_long(sitl, gcs, mav.MAV_CMD_DO_SET_MODE, 0, GUIDED) == mav.MAV_RESULT_DENIED
 
 

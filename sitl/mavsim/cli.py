@@ -4,7 +4,9 @@ Runs until SIGINT/SIGTERM, then closes its sockets and the truth log. ``--gcs`` 
 ``--companion`` take ArduPilot SITL-style endpoints (``udp:HOST:PORT`` sends to a client
 listening there, ``udpin:HOST:PORT`` listens); ``--speedup K`` runs the clock K times faster.
 ``--lw20-pty PATH --layout FILE`` also serves the layout's LW20/C on a pty behind PATH,
-seeing this vehicle's world (``sitl.devices.lw20_truth``): the multi-process tier's laser.
+seeing this vehicle's world (``sitl.mavsim.lw20_truth``): the multi-process tier's laser.
+``--boot S`` powers on as ArduPlane does (INITIALISING and no home for S seconds, then
+INITIAL_MODE); ``--param NAME=VALUE`` sets an ArduPlane parameter (repeatable).
 """
 
 from __future__ import annotations
@@ -15,14 +17,26 @@ import sys
 from pathlib import Path
 
 from companion.config import ConfigError, load_config
-from sitl.devices.lw20_truth import LayoutSensorError, attach_lw20, lw20_sensor
+from sitl.flight.params import ParamError
 from sitl.mavsim.harness import Sitl, SitlConfig
 from sitl.mavsim.links import EndpointError
+from sitl.mavsim.lw20_truth import LayoutSensorError, attach_lw20, lw20_sensor
 from sitl.mavsim.missions import MissionFileError, load_mission
-from sitl.mavsim.plane import MODE_NAMES
+from sitl.mavsim.plane import EMULATED, MODE_NAMES
 from sitl.world import Circle
 
-MODES_BY_NAME = {name: num for num, name in MODE_NAMES.items()}
+MODES_BY_NAME = {MODE_NAMES[num]: num for num in EMULATED}
+
+
+def _param(text: str) -> tuple[str, float]:
+    """``NAME=VALUE``: an ArduPlane parameter (checked against the table when the SITL starts)."""
+    name, sep, value = text.partition("=")
+    try:
+        if not (sep and name.strip()):
+            raise ValueError(text)
+        return name.strip().upper(), float(value)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"param {text!r}: expected NAME=NUMBER") from exc
 
 
 def _circle(text: str) -> Circle:
@@ -58,6 +72,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="the companion's YAML config: the LW20's mount yaw, range and FOV")
     p.add_argument("--lw20-sensor", metavar="ID",
                    help="which laser/lidar of the layout (default: the first)")
+    p.add_argument("--boot", type=float, default=0.0, metavar="S",
+                   help="power on in INITIALISING for S seconds, then INITIAL_MODE")
+    p.add_argument("--param", type=_param, action="append", default=[], metavar="NAME=VALUE",
+                   help="ArduPlane parameter, e.g. GUIDED_P=12000 (repeatable)")
     p.set_defaults(func=run)
 
 
@@ -78,9 +96,13 @@ def run(args: argparse.Namespace) -> int:
     except (ConfigError, LayoutSensorError, OSError) as exc:
         print(f"sitl autopilot: --layout {args.layout}: {exc}", file=sys.stderr)
         return 2
-    config = SitlConfig(mission=mission, obstacles=tuple(args.obstacle),
-                        initial_mode=MODES_BY_NAME[args.mode] if args.mode else None,
-                        truth_log=args.truth_log)
+    try:
+        config = SitlConfig(mission=mission, obstacles=tuple(args.obstacle),
+                            initial_mode=MODES_BY_NAME[args.mode] if args.mode else None,
+                            truth_log=args.truth_log, boot_s=args.boot, params=dict(args.param))
+    except (ParamError, ValueError) as exc:
+        print(f"sitl autopilot: {exc}", file=sys.stderr)
+        return 2
     sitl = Sitl(config)
     try:
         sitl.add_udp("gcs", args.gcs)

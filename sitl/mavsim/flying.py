@@ -2,16 +2,18 @@
 
 The only place where mode logic meets ``LowLevelAutopilot`` and ``L1Controller``, so the
 MAVLink emulation never re-implements a control loop: a forced roll becomes
-``set_roll``, a heading target ``set_course`` with its bank limit, a leg or a loiter
-circle the L1 lateral acceleration turned into a navigation bank; altitude and airspeed
-go to TECS unless pitch or throttle are forced.
+``set_roll``, a heading target ``set_course`` with its bank limit (called once per 43002,
+so the GUIDED_* loop keeps its state between commands and resets its I term on each), a
+leg or a loiter circle the L1 lateral acceleration turned into a navigation bank (L1 with
+the live NAVL1_PERIOD / NAVL1_DAMPING); altitude and airspeed go to TECS unless pitch or
+throttle are forced.
 """
 
 from __future__ import annotations
 
 from sitl.flight.aircraft import AircraftState
 from sitl.flight.autopilot import LowLevelAutopilot, roll_for_lateral_accel
-from sitl.flight.navigation import L1Controller
+from sitl.flight.navigation import L1Controller, L1Params
 from sitl.mavsim.plane import Demand
 
 
@@ -21,9 +23,11 @@ class FlightControl:
 
     def __init__(self, autopilot: LowLevelAutopilot, l1: L1Controller | None = None) -> None:
         self.autopilot = autopilot
-        self.l1 = l1 or L1Controller()
+        p = autopilot.p
+        self.l1 = l1 or L1Controller(L1Params(p.l1_period_s, p.l1_damping))
         self._speed = self._alt = float("nan")  # last targets sent (setters only on change)
         self._forced = True
+        self._heading_seq = -1  # the 43002 the course loop is flying (-1: none)
 
     def apply(self, d: Demand, s: AircraftState) -> None:
         ap = self.autopilot
@@ -40,8 +44,15 @@ class FlightControl:
         if d.roll_rad is not None:
             ap.set_roll(d.roll_rad)
         elif d.course_rad is not None:
-            ap.set_course(d.course_rad, d.bank_limit_rad, d.use_heading)
+            if d.heading_seq != self._heading_seq or not ap.in_course_hold:
+                self._heading_seq = d.heading_seq
+                ap.set_course(d.course_rad, d.bank_limit_rad, d.use_heading)
         else:
+            self._heading_seq = -1
+            p = ap.p
+            if (self.l1.params.period_s, self.l1.params.damping) != (p.l1_period_s,
+                                                                     p.l1_damping):
+                self.l1.params = L1Params(p.l1_period_s, p.l1_damping)
             if d.loiter is not None:
                 centre, radius, ccw = d.loiter
                 a_lat = self.l1.loiter(s, centre, radius, -1 if ccw else 1)

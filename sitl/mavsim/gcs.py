@@ -1,11 +1,13 @@
 """The MAVLink face of the emulated ArduPlane: decode, dispatch, acknowledge, stream.
 
 ``MavlinkServer.step(state)`` runs once per autopilot tick: it drains every channel,
-handles each message (commands, modes, GUIDED setpoints, mission protocol, stream
-requests), then sends the telemetry that is due. Every COMMAND_LONG/COMMAND_INT gets a
-COMMAND_ACK; a command the emulation does not know gets ``MAV_RESULT_UNSUPPORTED``.
+routes each message between the channels as ArduPilot does (``sitl.mavsim.routing``),
+handles those meant for the vehicle (commands, modes, GUIDED setpoints, mission and
+parameter protocols, stream requests), then sends the telemetry that is due. Every
+COMMAND_LONG/COMMAND_INT gets a COMMAND_ACK; a command the emulation does not know gets
+``MAV_RESULT_UNSUPPORTED``.
 
-ArduPlane details kept on purpose (mavlink.md §1.2, §7):
+ArduPlane details kept on purpose (docs/mavlink_sitl.md lists the source of each):
 - DO_REPOSITION only as COMMAND_INT (as COMMAND_LONG → UNSUPPORTED, as measured on Plane);
   every other command is accepted in either form (``try_command_long_as_command_int``).
 - SET_MODE (msg 11) is answered with a COMMAND_ACK whose ``command`` is 11, as ArduPilot does.
@@ -26,8 +28,9 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 from pymavlink.quaternion import Quaternion
 
 from sitl.flight.aircraft import AircraftState
-from sitl.mavsim.links import Channel
+from sitl.mavsim.links import AUTOPILOT_COMPID, AUTOPILOT_SYSID, Channel
 from sitl.mavsim.mission_protocol import MissionServer
+from sitl.mavsim.param_protocol import ParamServer
 from sitl.mavsim.plane import (
     ACCEPTED,
     AUTO,
@@ -40,6 +43,7 @@ from sitl.mavsim.plane import (
     UNSUPPORTED,
     PlaneVehicle,
 )
+from sitl.mavsim.routing import Router
 from sitl.mavsim.telemetry import (
     AUTOPILOT_VERSION,
     DATA_STREAMS,
@@ -83,6 +87,8 @@ class MavlinkServer:
         self.vehicle = vehicle
         self.telemetry = TelemetryEncoder(vehicle)
         self.missions = MissionServer(vehicle, self.telemetry)
+        self.params = ParamServer(vehicle.params)
+        self.router = Router(AUTOPILOT_SYSID, AUTOPILOT_COMPID)
         self.channels: dict[str, Channel] = {}
         self._schedules: dict[str, StreamSchedule] = {}
         self.unhandled: dict[str, int] = {}
@@ -117,7 +123,8 @@ class MavlinkServer:
             mav.MAV_CMD_REQUEST_MESSAGE: self._request_message,
             mav.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: lambda ch, c, s: self._send_now(
                 ch, AUTOPILOT_VERSION, s),
-            mav.MAV_CMD_GET_HOME_POSITION: lambda ch, c, s: self._send_now(ch, HOME_POSITION, s),
+            mav.MAV_CMD_GET_HOME_POSITION: lambda ch, c, s: (
+                self._send_now(ch, HOME_POSITION, s) if self.vehicle.home_set else FAILED),
         }
 
     def add_channel(self, channel: Channel) -> Channel:
@@ -135,15 +142,20 @@ class MavlinkServer:
 
     def step(self, state: AircraftState) -> None:
         """Handle everything received, then send what is due (telemetry, STATUSTEXT)."""
-        for ch in self.channels.values():
+        channels = self.channels
+        for ch in channels.values():
             for msg in ch.receive():
+                if not self.router.check_and_forward(ch.name, msg, channels):
+                    continue  # for another system or component: relayed, not ours
                 handler = self._handlers.get(msg.get_type())
                 if handler is not None:
                     handler(ch, msg, state)
-                elif not self.missions.handle(ch, msg, state.t_s):
+                elif not (self.missions.handle(ch, msg, state.t_s)
+                          or self.params.handle(ch, msg, channels)):
                     kind = msg.get_type()
                     self.unhandled[kind] = self.unhandled.get(kind, 0) + 1
-        self.missions.poll(self.channels, state.t_s)
+        self.missions.poll(channels, state.t_s)
+        self.params.poll(channels)
         texts = self.vehicle.statustext
         if texts:
             for severity, text in texts:
@@ -155,7 +167,9 @@ class MavlinkServer:
         encode = self.telemetry.encode
         for name, ch in self.channels.items():
             for msgid in self._schedules[name].due(t):
-                ch.send(encode(msgid, state))
+                msg = encode(msgid, state)
+                if msg is not None:  # e.g. HOME_POSITION before home exists
+                    ch.send(msg)
 
     # ---- messages ----------------------------------------------------------------------------
 
@@ -169,7 +183,9 @@ class MavlinkServer:
         ch.send(mav.MAVLink_command_ack_message(c.command, result, 0, 0, msg.get_srcSystem(),
                                                 msg.get_srcComponent()))
         for msgid in self._after_ack:  # requested messages follow the ACK, as on ArduPilot
-            ch.send(self.telemetry.encode(msgid, state))
+            out = self.telemetry.encode(msgid, state)
+            if out is not None:
+                ch.send(out)
         self._after_ack.clear()
 
     def _on_set_mode(self, ch: Channel, msg: mav.MAVLink_message, state: AircraftState) -> None:

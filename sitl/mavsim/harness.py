@@ -17,19 +17,21 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from sitl.flight.aircraft import Aircraft, AircraftState
+from sitl.flight.autopilot import LowLevelAutopilot
+from sitl.flight.params import ArduPlaneParams
 from sitl.flight.sim import FlightSim
 from sitl.mavsim.flying import FlightControl
 from sitl.mavsim.gcs import MavlinkServer
 from sitl.mavsim.links import Channel, MemoryTransport, UdpTransport
 from sitl.mavsim.missions import MissionItem
-from sitl.mavsim.plane import AUTO, LOITER, MODE_NAMES, Home, PlaneParams, PlaneVehicle
+from sitl.mavsim.plane import AUTO, EMULATED, LOITER, MODE_NAMES, Home, PlaneVehicle
 from sitl.mavsim.truth import TruthLog, obstacles_of
 from sitl.world import Circle
 
@@ -44,12 +46,19 @@ class SitlConfig:
 
     Home comes from the mission's item 0 when a mission is given. The aircraft starts
     airborne and trimmed ``start_alt_m`` above home, heading ``start_heading_deg``.
-    ``initial_mode`` None: AUTO with a mission, LOITER without.
+
+    ``boot_s`` 0 joins a flight in progress: ``initial_mode`` None is AUTO with a mission,
+    LOITER without. ``boot_s`` > 0 powers on as ArduPlane does: INITIALISING (16) and no home
+    for ``boot_s`` seconds, then ``initial_mode`` or, if None, the INITIAL_MODE parameter
+    (MANUAL). ``params``: ArduPlane parameter values over this airframe's defaults
+    (``sitl.flight.params``), e.g. ``{"GUIDED_P": 12000}``; one live set that the
+    autopilot, the mode logic and the PARAM protocol share.
     """
 
     home: Home = DEFAULT_HOME
     mission: tuple[MissionItem, ...] = ()
     initial_mode: int | None = None
+    boot_s: float = 0.0
     start_alt_m: float = 100.0
     start_heading_deg: float = 0.0
     start_airspeed_mps: float = 15.0
@@ -60,11 +69,15 @@ class SitlConfig:
     turbulence_severity: int = 0
     truth_log: Path | None = None
     truth_rate_hz: float = 10.0
-    params: PlaneParams = field(default_factory=PlaneParams)
+    params: Mapping[str, float] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        if self.initial_mode is not None and self.initial_mode not in MODE_NAMES:
-            raise ValueError(f"initial_mode {self.initial_mode} not one of {sorted(MODE_NAMES)}")
+        if self.initial_mode is not None and self.initial_mode not in EMULATED:
+            raise ValueError(f"initial_mode {self.initial_mode} not one of "
+                             + ", ".join(f"{m} {MODE_NAMES[m]}" for m in EMULATED))
+        if not (math.isfinite(self.boot_s) and self.boot_s >= 0.0):
+            raise ValueError(f"boot_s must be >= 0 s, got {self.boot_s}")
+        ArduPlaneParams(self.params)  # unknown names and non-numbers fail here, by name
         if not (math.isfinite(self.start_alt_m) and self.start_alt_m >= 10.0):
             raise ValueError(f"start_alt_m must be >= 10 m above home, got {self.start_alt_m}")
 
@@ -81,7 +94,9 @@ class Sitl:
             home = Home(first.lat_deg, first.lon_deg, first.z)
         aircraft = Aircraft(dt=1.0 / cfg.physics_hz, origin_lat_deg=home.lat_deg,
                             origin_lon_deg=home.lon_deg, terrain_alt_m=home.alt_amsl_m)
-        self.sim = FlightSim(aircraft, physics_hz=cfg.physics_hz, autopilot_hz=cfg.autopilot_hz)
+        self.params = ArduPlaneParams(cfg.params)
+        self.sim = FlightSim(aircraft, LowLevelAutopilot(self.params), physics_hz=cfg.physics_hz,
+                             autopilot_hz=cfg.autopilot_hz)
         self.state: AircraftState = self.sim.reset(
             alt_m=home.alt_amsl_m + cfg.start_alt_m,
             heading_rad=math.radians(cfg.start_heading_deg),
@@ -89,10 +104,12 @@ class Sitl:
         if cfg.turbulence_severity:
             self.sim.set_turbulence(cfg.turbulence_severity, math.hypot(*cfg.wind_ne_mps))
         mode = cfg.initial_mode
-        if mode is None:
+        if mode is None and cfg.boot_s > 0.0:
+            mode = self.params.initial_mode
+        elif mode is None:
             mode = AUTO if len(cfg.mission) > 1 else LOITER
-        self.vehicle = PlaneVehicle(home=home, params=cfg.params, mode=mode,
-                                    mission=list(cfg.mission))
+        self.vehicle = PlaneVehicle(home=home, params=self.params, mode=mode,
+                                    mission=list(cfg.mission), boot_s=cfg.boot_s)
         self.server = MavlinkServer(self.vehicle)
         self.control = FlightControl(self.sim.autopilot)
         self.obstacles = obstacles_of(cfg.obstacles)
@@ -108,11 +125,12 @@ class Sitl:
 
     # ---- links ---------------------------------------------------------------------------
 
-    def connect(self, name: str = "gcs") -> MemoryClient:
-        """Attach an in-memory MAVLink client (fast-time tier)."""
+    def connect(self, name: str = "gcs", sysid: int = GCS_SYSID,
+                compid: int = GCS_COMPID) -> MemoryClient:
+        """Attach an in-memory MAVLink client (fast-time tier) speaking as (sysid, compid)."""
         ours, theirs = MemoryTransport.pair()
         self.server.add_channel(Channel(name, ours))
-        return MemoryClient(theirs)
+        return MemoryClient(theirs, sysid, compid)
 
     def add_udp(self, name: str, endpoint: str) -> Channel:
         """Attach a UDP channel (real-time tier); see ``sitl.mavsim.links`` for the syntax."""

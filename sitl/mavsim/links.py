@@ -122,6 +122,10 @@ class Channel:
     def send(self, msg: mav.MAVLink_message) -> None:
         self.mav.send(msg)
 
+    def forward(self, frame: bytes) -> None:
+        """Relay another system's frame unchanged (its own sysid, compid and seq)."""
+        self.transport.write(bytes(frame))
+
     def receive(self) -> list[mav.MAVLink_message]:
         data = self.transport.read()
         if not data:

@@ -4,7 +4,16 @@
 them into a ``Demand`` (roll or course or path, altitude or pitch, airspeed) that
 ``sitl.mavsim.flying`` maps onto the flight helper's autopilot and navigation. It speaks
 no MAVLink itself: ``sitl.mavsim.gcs`` decodes messages into the typed calls below and
-encodes their ``MAV_RESULT``. The ArduPlane behaviour reproduced (mavlink.md §1.2, 1.4):
+encodes their ``MAV_RESULT``. Each behaviour and the ArduPilot source it follows is listed
+in docs/mavlink_sitl.md ("verified against"). In short:
+
+- Boot (``boot_s`` > 0): INITIALISING (16, cannot be selected: ``ModeInitializing::_enter``
+  returns false) until the INS/GPS are ready, no home until then (so a mission download
+  answers MISSION_COUNT 0 when nothing is stored), then INITIAL_MODE (MANUAL by default).
+- MANUAL, FBWA and INITIALISING have no RC here: neutral sticks, wings level, pitch 0.
+- The mission state is AP_Mission's (stopped / running / complete) as
+  ``GCS_MAVLINK::mission_state`` reports it: leaving AUTO stops it, AUTO resumes it (a
+  completed mission starts again at item 1: ``AP_Mission::resume``).
 
 - ``set_mode``: entering a mode resets every GUIDED override (forced roll/pitch/throttle
   timers, heading target, speed and altitude targets), as ``Mode::enter()``; re-selecting
@@ -27,10 +36,20 @@ from companion.link.frames import LocalFrame
 from sitl.flight.aircraft import AircraftState
 from sitl.flight.autopilot import bank_limit_for_lateral_accel
 from sitl.flight.navigation import waypoint_reached
+from sitl.flight.params import ArduPlaneParams
 from sitl.mavsim.missions import MissionItem, home_item
 
-MANUAL, AUTO, RTL, LOITER, GUIDED = 0, 10, 11, 12, 15
-MODE_NAMES = {MANUAL: "MANUAL", AUTO: "AUTO", RTL: "RTL", LOITER: "LOITER", GUIDED: "GUIDED"}
+MANUAL = mav.PLANE_MODE_MANUAL
+FBWA = mav.PLANE_MODE_FLY_BY_WIRE_A
+AUTO = mav.PLANE_MODE_AUTO
+RTL = mav.PLANE_MODE_RTL
+LOITER = mav.PLANE_MODE_LOITER
+GUIDED = mav.PLANE_MODE_GUIDED
+INITIALISING = mav.PLANE_MODE_INITIALIZING
+EMULATED = (MANUAL, FBWA, AUTO, RTL, LOITER, GUIDED)  # the modes a client can select
+MODE_NAMES = {m: mav.enums["PLANE_MODE"][m].name.removeprefix("PLANE_MODE_")
+              for m in (*EMULATED, INITIALISING)}
+PILOT_MODES = (MANUAL, FBWA, INITIALISING)  # no RC: neutral sticks, wings level
 
 ACCEPTED = mav.MAV_RESULT_ACCEPTED
 DENIED = mav.MAV_RESULT_DENIED
@@ -63,30 +82,18 @@ class Home:
     alt_amsl_m: float
 
 
-@dataclass(frozen=True)
-class PlaneParams:
-    """ArduPlane parameters the emulation uses (names in comments); SI units, radians."""
-
-    roll_limit_rad: float = math.radians(45.0)  # ROLL_LIMIT_DEG
-    pitch_max_rad: float = math.radians(20.0)  # PTCH_LIM_MAX_DEG
-    pitch_min_rad: float = math.radians(-25.0)  # PTCH_LIM_MIN_DEG
-    airspeed_cruise_mps: float = 15.0  # AIRSPEED_CRUISE
-    airspeed_min_mps: float = 9.0  # AIRSPEED_MIN
-    airspeed_max_mps: float = 25.0  # AIRSPEED_MAX
-    loiter_radius_m: float = 60.0  # WP_LOITER_RAD
-    wp_radius_m: float = 20.0  # WP_RADIUS (Plane default 90 m; sized for a small UAV)
-    rtl_altitude_m: float = 100.0  # RTL_ALTITUDE, above home
-    attitude_timeout_s: float = 3.0  # hard-coded in ModeGuided::update()
-    trim_throttle: float = 0.45  # TRIM_THROTTLE/100 (> 0.01 enables forced throttle)
+ATTITUDE_TIMEOUT_S = 3.0  # hard-coded in ModeGuided::update() (3000 ms)
+MISSION_STOPPED, MISSION_RUNNING, MISSION_COMPLETE = "stopped", "running", "complete"
 
 
 @dataclass(slots=True)
 class Demand:
     """What the vehicle asks of the low-level flight control this step.
 
-    Lateral: exactly one of ``roll_rad``, ``course_rad`` (with ``bank_limit_rad``), or the
-    path (``path`` = (prev NE, next NE) straight leg, or ``loiter`` = (centre NE, radius,
-    ccw)). Vertical: ``pitch_rad`` if forced, else ``alt_amsl_m``. ``throttle`` if forced.
+    Lateral: exactly one of ``roll_rad``, ``course_rad`` (with ``bank_limit_rad``; a new
+    ``heading_seq`` is a new 43002, which resets the loop's I term), or the path (``path`` =
+    (prev NE, next NE) straight leg, or ``loiter`` = (centre NE, radius, ccw)). Vertical:
+    ``pitch_rad`` if forced, else ``alt_amsl_m``. ``throttle`` if forced.
     """
 
     airspeed_mps: float
@@ -95,6 +102,7 @@ class Demand:
     course_rad: float | None = None
     use_heading: bool = False
     bank_limit_rad: float = 0.0
+    heading_seq: int = 0
     path: tuple[tuple[float, float], tuple[float, float]] | None = None
     loiter: tuple[tuple[float, float], float, bool] | None = None
     pitch_rad: float | None = None
@@ -143,36 +151,58 @@ class PlaneVehicle:
     """The emulated ArduPlane: modes, mission, GUIDED overrides. Time is an argument."""
 
     home: Home
-    params: PlaneParams = field(default_factory=PlaneParams)
+    params: ArduPlaneParams = field(default_factory=ArduPlaneParams)
     mode: int = LOITER
     armed: bool = True
     flying: bool = True
     mission: list[MissionItem] = field(default_factory=list)
     current_seq: int = 0
     statustext: list[tuple[int, str]] = field(default_factory=list)
+    boot_s: float = 0.0  # > 0: INITIALISING for that long, then ``mode`` (INITIAL_MODE)
 
     def __post_init__(self) -> None:
         self.frame = LocalFrame(self.home.lat_deg, self.home.lon_deg)
-        if not self.mission:
-            self.mission = [home_item(self.home.lat_deg, self.home.lon_deg,
-                                      self.home.alt_amsl_m)]
+        self.home_set = self.boot_s <= 0.0
+        if not self.mission and self.home_set:
+            self.mission = [self._home_item()]
         self.current_seq = 1 if len(self.mission) > 1 else 0
         self.airspeed_target = self.params.airspeed_cruise_mps
+        self.mission_run_state = MISSION_STOPPED
         self._guided = _Guided()
+        self._heading_cmds = 0
         self._nav: _Nav | None = None
         self._jumps: dict[int, int] = {}
         self._enter_pending = True  # the first step enters the initial mode
+        self._after_boot = self.mode
+        if not self.home_set:
+            self.mode = INITIALISING
+
+    def _home_item(self) -> MissionItem:
+        return home_item(self.home.lat_deg, self.home.lon_deg, self.home.alt_amsl_m)
 
     # ---- queries used by telemetry ---------------------------------------------------------
 
     def base_mode(self) -> int:
-        """HEARTBEAT.base_mode as ``GCS_MAVLINK_Plane::base_mode()`` builds it."""
-        flags = mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mav.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
-        if self.mode != MANUAL:
-            flags |= mav.MAV_MODE_FLAG_STABILIZE_ENABLED | mav.MAV_MODE_FLAG_GUIDED_ENABLED
-        if self.armed:
-            flags |= mav.MAV_MODE_FLAG_SAFETY_ARMED
+        """HEARTBEAT.base_mode as ``GCS_MAVLINK_Plane::base_mode()`` builds it.
+
+        STABILIZE is set in every mode (the TRAINING flags are false outside TRAINING),
+        MANUAL_INPUT (stick mixing) and ARMED in every mode but INITIALISING, GUIDED in the
+        navigating modes.
+        """
+        flags = mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mav.MAV_MODE_FLAG_STABILIZE_ENABLED
+        if self.mode in (AUTO, RTL, LOITER, GUIDED):
+            flags |= mav.MAV_MODE_FLAG_GUIDED_ENABLED
+        if self.mode != INITIALISING:
+            flags |= mav.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
+            if self.armed:
+                flags |= mav.MAV_MODE_FLAG_SAFETY_ARMED
         return flags
+
+    def system_status(self) -> int:
+        """``GCS_MAVLINK_Plane::vehicle_system_status``: CALIBRATING while initialising."""
+        if self.mode == INITIALISING:
+            return mav.MAV_STATE_CALIBRATING
+        return mav.MAV_STATE_ACTIVE if self.flying else mav.MAV_STATE_STANDBY
 
     def alt_rel(self, state: AircraftState) -> float:
         return state.alt_m - self.home.alt_amsl_m
@@ -181,16 +211,21 @@ class PlaneVehicle:
         return self.mode == AUTO
 
     def mission_state(self) -> int:
+        """``GCS_MAVLINK::mission_state``: NO_MISSION unless more than home is stored, then
+        AP_Mission's state: stopped → NOT_STARTED, running → ACTIVE, complete → COMPLETE
+        (ArduPilot never reports PAUSED)."""
         if len(self.mission) <= 1:
             return mav.MISSION_STATE_NO_MISSION
-        if self.mode == AUTO:
-            return mav.MISSION_STATE_ACTIVE
-        return mav.MISSION_STATE_PAUSED if self.current_seq > 1 else mav.MISSION_STATE_NOT_STARTED
+        return {MISSION_STOPPED: mav.MISSION_STATE_NOT_STARTED,
+                MISSION_RUNNING: mav.MISSION_STATE_ACTIVE,
+                MISSION_COMPLETE: mav.MISSION_STATE_COMPLETE}[self.mission_run_state]
 
     def mission_for_download(self) -> list[MissionItem]:
-        """Item 0 reads back as the current home, as ArduPilot reports it."""
-        return [home_item(self.home.lat_deg, self.home.lon_deg, self.home.alt_amsl_m),
-                *self.mission[1:]]
+        """Item 0 reads back as the current home, as ArduPilot reports it; nothing at all
+        while no home exists and nothing is stored (num_commands() is 0)."""
+        if not self.mission:
+            return []
+        return [self._home_item() if self.home_set else self.mission[0], *self.mission[1:]]
 
     def say(self, severity: int, text: str) -> None:
         """Queue a STATUSTEXT for every channel (the GCS layer drains ``statustext``)."""
@@ -200,7 +235,10 @@ class PlaneVehicle:
 
     def set_mission(self, items: list[MissionItem]) -> None:
         """Replace the mission (item 0, home, is kept as ArduPilot keeps its own home)."""
-        self.mission = [self.mission[0], *items[1:]]
+        if not self.mission:  # no home yet: stored as sent (home overwrites item 0 later)
+            self.mission = list(items)
+        else:
+            self.mission = [self.mission[0], *items[1:]]
         self._jumps.clear()
         if not 1 <= self.current_seq < len(self.mission):
             self.current_seq = 1 if len(self.mission) > 1 else 0
@@ -219,11 +257,14 @@ class PlaneVehicle:
     # ---- commands (return MAV_RESULT) -------------------------------------------------------
 
     def set_mode(self, mode: int) -> int:
-        if mode not in MODE_NAMES:
-            self.say(mav.MAV_SEVERITY_WARNING, f"Mode {mode} not emulated")
+        if mode not in EMULATED:
+            if mode != INITIALISING:  # a real mode ArduPlane refuses silently (_enter false)
+                self.say(mav.MAV_SEVERITY_WARNING, f"Mode {mode} not emulated")
             return FAILED
         if mode == self.mode:
             return ACCEPTED  # ArduPlane: already in that mode, nothing resets
+        if self.mode == AUTO and self.mission_run_state == MISSION_RUNNING:
+            self.mission_run_state = MISSION_STOPPED  # ModeAuto::_exit: mission.stop()
         self.mode = mode
         self._guided = _Guided()
         self.airspeed_target = self.params.airspeed_cruise_mps
@@ -256,6 +297,7 @@ class PlaneVehicle:
         g.heading_type = heading_type
         g.heading_rad = math.radians(deg)
         g.bank_limit_rad = bank_limit_for_lateral_accel(accel, self.params.roll_limit_rad)
+        self._heading_cmds += 1  # a new command: the loop's I term restarts (reset_I)
         return ACCEPTED
 
     def change_speed(self, speed_type: int, speed_mps: float) -> int:
@@ -327,28 +369,48 @@ class PlaneVehicle:
 
     def step(self, state: AircraftState) -> Demand:
         """The demand for this control step (call at the autopilot rate)."""
+        if not self.home_set and state.t_s >= self.boot_s:
+            self._finish_boot()
         if self._enter_pending:
             self._enter(state)
         if self.mode == AUTO:
             self._advance_mission(state)
         return self._demand(state)
 
+    def _finish_boot(self) -> None:
+        """Init done: home is where it is configured (the EKF origin), then INITIAL_MODE."""
+        self.home_set = True
+        if not self.mission:
+            self.mission = [self._home_item()]
+        self.mode = MANUAL  # ``set_mode`` below runs the mode-change bookkeeping
+        self.set_mode(self._after_boot if self._after_boot in EMULATED else MANUAL)
+        self._enter_pending = True
+
     def _enter(self, state: AircraftState) -> None:
         self._enter_pending = False
         here = _Target(state.north_m, state.east_m, state.alt_m, self.params.loiter_radius_m)
-        if self.mode in (GUIDED, LOITER, MANUAL):
+        if self.mode in (GUIDED, LOITER, *PILOT_MODES):
             self._nav = _Nav((state.north_m, state.east_m), here, arrived=True,
                              arrived_t=state.t_s)
         elif self.mode == RTL:
             self._fly_home(state)
         elif self.mode == AUTO:
+            if self.mission_run_state == MISSION_COMPLETE:  # AP_Mission::resume → start()
+                self.current_seq = 1
+                self._jumps.clear()
+            self.mission_run_state = MISSION_RUNNING
             if len(self.mission) <= 1:
-                self.say(mav.MAV_SEVERITY_INFO, "Mission complete, changing mode to RTL")
-                self.set_mode(RTL)
-                self._enter(state)
+                self._mission_complete(state)
                 return
             self._nav = None
             self._start_item(state)
+
+    def _mission_complete(self, state: AircraftState) -> None:
+        """``AP_Mission::complete`` then ``Plane::exit_mission_callback``."""
+        self.mission_run_state = MISSION_COMPLETE
+        self.say(mav.MAV_SEVERITY_INFO, "Mission complete, changing mode to RTL")
+        self.set_mode(RTL)
+        self._enter(state)
 
     def _fly_to(self, state: AircraftState, target: _Target, forever: bool = True,
                 loiter_s: float = 0.0, acceptance_m: float = 0.0) -> None:
@@ -372,9 +434,7 @@ class PlaneVehicle:
         """Run DO_ items at ``current_seq`` until a NAV item, then fly to it."""
         for _ in range(len(self.mission) + 1):  # bounded: a DO_JUMP loop cannot hang us
             if self.current_seq >= len(self.mission):
-                self.say(mav.MAV_SEVERITY_INFO, "Mission complete, changing mode to RTL")
-                self.set_mode(RTL)
-                self._enter(state)
+                self._mission_complete(state)
                 return
             item = self.mission[self.current_seq]
             if item.command in NAV_COMMANDS:
@@ -435,7 +495,9 @@ class PlaneVehicle:
         if not nav.arrived and self._reached(state, nav):
             nav.arrived, nav.arrived_t = True, state.t_s
             item = self.mission[self.current_seq]
-            self.say(mav.MAV_SEVERITY_INFO, f"Reached waypoint #{self.current_seq}")
+            dist = math.hypot(nav.target.north - state.north_m, nav.target.east - state.east_m)
+            self.say(mav.MAV_SEVERITY_INFO,
+                     f"Reached waypoint #{self.current_seq} dist {int(dist)}m")
             if item.command in (NAV_RTL, NAV_LAND, NAV_LOITER_UNLIM):
                 return
         if nav.arrived and not nav.loiter_forever and state.t_s - nav.arrived_t >= nav.loiter_s:
@@ -459,19 +521,20 @@ class PlaneVehicle:
         g, p, now = self._guided, self.params, state.t_s
         base = {"airspeed_mps": self.airspeed_target, "alt_amsl_m": t.alt_amsl}
         if self.mode == GUIDED:
-            if now - g.pitch_t < p.attitude_timeout_s:
+            if now - g.pitch_t < ATTITUDE_TIMEOUT_S:
                 base["pitch_rad"] = g.pitch_rad
-            if now - g.throttle_t < p.attitude_timeout_s and p.trim_throttle > 0.01:
+            if now - g.throttle_t < ATTITUDE_TIMEOUT_S and p.trim_throttle > 0.01:
                 base["throttle"] = g.throttle
         if not self.armed:
             base["throttle"] = 0.0  # disarmed (forced, in flight): motor stopped, it glides
         if self.mode == GUIDED:
-            if now - g.roll_t < p.attitude_timeout_s:
+            if now - g.roll_t < ATTITUDE_TIMEOUT_S:
                 return Demand(roll_rad=g.roll_rad, **base)
             if g.heading_type is not None:
                 return Demand(course_rad=g.heading_rad, bank_limit_rad=g.bank_limit_rad,
-                              use_heading=g.heading_type == HEADING_HEADING, **base)
-        if self.mode == MANUAL:  # no RC: neutral sticks, wings level at trim
+                              use_heading=g.heading_type == HEADING_HEADING,
+                              heading_seq=self._heading_cmds, **base)
+        if self.mode in PILOT_MODES:  # no RC: neutral sticks, wings level, pitch 0
             return Demand(roll_rad=0.0, pitch_rad=0.0, **base)
         if not nav.arrived and self.mode != AUTO:
             dn, de = t.north - state.north_m, t.east - state.east_m

@@ -119,7 +119,7 @@ class TelemetryEncoder:
         self.vehicle = vehicle
         self._cache_t = -1.0
         self._cache: dict[int, mav.MAVLink_message] = {}
-        self._encoders: dict[int, Callable[[AircraftState], mav.MAVLink_message]] = {
+        self._encoders: dict[int, Callable[[AircraftState], mav.MAVLink_message | None]] = {
             HEARTBEAT: self.heartbeat,
             SYS_STATUS: self._sys_status,
             GPS_RAW_INT: self._gps_raw_int,
@@ -135,8 +135,9 @@ class TelemetryEncoder:
     def can_encode(self, msgid: int) -> bool:
         return msgid in self._encoders
 
-    def encode(self, msgid: int, state: AircraftState) -> mav.MAVLink_message:
-        """The message for ``state``, encoded once per state time whatever the channel count."""
+    def encode(self, msgid: int, state: AircraftState) -> mav.MAVLink_message | None:
+        """The message for ``state``, encoded once per state time whatever the channel count
+        (None: not sent in this state, e.g. HOME_POSITION before home exists)."""
         if state.t_s != self._cache_t:
             self._cache_t = state.t_s
             self._cache.clear()
@@ -153,7 +154,7 @@ class TelemetryEncoder:
         v = self.vehicle
         return mav.MAVLink_heartbeat_message(
             mav.MAV_TYPE_FIXED_WING, mav.MAV_AUTOPILOT_ARDUPILOTMEGA, v.base_mode(), v.mode,
-            mav.MAV_STATE_ACTIVE if v.armed else mav.MAV_STATE_STANDBY, 3)
+            v.system_status(), 3)
 
     def _sys_status(self, state: AircraftState) -> mav.MAVLink_message:
         return mav.MAVLink_sys_status_message(
@@ -190,14 +191,17 @@ class TelemetryEncoder:
             round(state.throttle * 100.0), state.alt_m, state.climb_mps)
 
     def mission_current(self, state: AircraftState | None = None) -> mav.MAVLink_message:
-        # ArduPilot excludes home from total (GCS_MAVLINK::send_mission_current:
-        # num_commands() - 1), as the MAVLink definition of the field says.
+        # GCS_MAVLINK::send_mission_current: total excludes home (num_commands() - 1, 0 when
+        # nothing is stored), mission_state per GCS_MAVLINK::mission_state, mission_mode 1
+        # while the mode needs the mission (Plane: AUTO, current_mode_requires_mission).
         v = self.vehicle
         return mav.MAVLink_mission_current_message(
             v.current_seq, max(len(v.mission) - 1, 0), v.mission_state(),
             1 if v.in_auto() else 0)
 
-    def _home_position(self, state: AircraftState) -> mav.MAVLink_message:
+    def _home_position(self, state: AircraftState) -> mav.MAVLink_message | None:
+        if not self.vehicle.home_set:
+            return None
         h = self.vehicle.home
         return mav.MAVLink_home_position_message(
             deg_e7(h.lat_deg), deg_e7(h.lon_deg), int(h.alt_amsl_m * 1000),
