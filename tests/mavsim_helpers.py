@@ -43,10 +43,18 @@ def set_mode(sitl: Sitl, client: MemoryClient, mode: int) -> int | None:
 
 def heartbeat_mode(sitl: Sitl, client: MemoryClient) -> int:
     """custom_mode of the next HEARTBEAT (what a ground station would display)."""
+    client.poll()  # drop what is already queued: only a heartbeat sent from now counts
     client.latest.pop("HEARTBEAT", None)
     msg = client.wait(sitl, "HEARTBEAT", 1.5)
     assert msg is not None
     return msg.custom_mode
+
+
+def fresh(sitl: Sitl, client: MemoryClient, kind: str, timeout_s: float = 1.5,
+          cond=None) -> mav.MAVLink_message | None:
+    """The next ``kind`` message sent from now on (what is already queued is dropped)."""
+    client.poll()
+    return client.wait(sitl, kind, timeout_s, cond)
 
 
 def course_error_deg(sitl: Sitl, target_deg: float) -> float:

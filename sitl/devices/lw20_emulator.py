@@ -7,8 +7,11 @@ machine (bytes + time in, bytes out; testable without a pty); ``LW20PtyEmulator`
 it on a pseudo-terminal from a thread, behind a symlink that ``unplug``/``replug``
 delete and recreate, as a USB adapter's ``/dev/serial/by-id`` link does.
 
-Behaviour: BOOT swallows the first command (line, packet or ``d``) and then prints an
-optional banner; MMI answers ``?``/``?P``, ``?LDF``/``?LDL``/``?LD``, ``?LHF``/``?LHL``,
+Behaviour (each traced to the manual or marked inferred in docs/lw20.md "Emulator"): BOOT
+swallows the first command (line, packet or ``d``) and then prints the ``banner``, none by
+default: the manual documents none, and ArduPilot's LightWare serial parser reads any
+digits and dots in one as a range (``LW20 1.6.4 ready`` = 201.6 m); MMI answers
+``?``/``?P``, ``?LDF``/``?LDL``/``?LD``, ``?LHF``/``?LHL``,
 ``?XX`` (a stored setting), ``#XX,v`` (stored, echoed), ``d`` (bare number), ``$n..``
 streams at the ``#LM`` rate, ``$`` (clear), and the servo scan ``$ss:<deg>,<first>,
 <last>`` sweeping SFL..SFH while ``#SC,1`` and ``#SS,1``; a CRC-valid packet switches to
@@ -51,7 +54,7 @@ class LW20Device:
 
     def __init__(self, true_range: TrueRange, *, product: str = "LW20",
                  firmware: str = "1.6.4", hardware: int = 12, max_range_m: float = 100.0,
-                 banner: bytes = b"LW20 1.6.4 ready\r\n", legacy_no_return_m: float = 130.0,
+                 banner: bytes = b"", legacy_no_return_m: float = 130.0,
                  lwnx_no_return_cm: int = -100, strength_pct: int = 80,
                  scan_step_deg: float = 2.0, servo_sign: int = 1,
                  garbage: bytes = b"\x00\xfe\xff\x13\x80", garbage_every: int = 0,

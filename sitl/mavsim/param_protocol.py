@@ -47,8 +47,9 @@ class ParamServer:
         self._queued: dict[str, int] = {}  # channel name → next index of its list download
 
     def value(self, name: str, index: int) -> mav.MAVLink_param_value_message:
+        """PARAM_VALUE; ``index`` -1 goes out as 65535 (the field is a uint16, as in C)."""
         return mav.MAVLink_param_value_message(name.encode(), self.params[name],
-                                               BY_NAME[name].kind, len(NAMES), index)
+                                               BY_NAME[name].kind, len(NAMES), index & 0xFFFF)
 
     def handle(self, ch: Channel, msg: mav.MAVLink_message,
                channels: dict[str, Channel]) -> bool:
