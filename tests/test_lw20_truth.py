@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import asyncio
 import math
+import re
 import time
 from pathlib import Path
 
@@ -20,6 +21,7 @@ from companion.drivers.lw20.driver import LW20Driver, LW20Settings
 from companion.link.frames import ned_yaw_to_enu_rad
 from companion.measurement import Return
 from sitl import cli
+from sitl.devices.lw20_emulator import LW20Device
 from sitl.flight.aircraft import AircraftState
 from sitl.mavsim.harness import Sitl, SitlConfig
 from sitl.mavsim.lw20_truth import LaserTruth, LayoutSensorError, attach_lw20, lw20_sensor
@@ -134,3 +136,55 @@ def test_the_driver_reads_the_sitl_world_through_the_pty(tmp_path: Path):
     assert later.range_m == pytest.approx(80.0 - truth_at[1], abs=stale)
     assert later.range_m < first.range_m - 25.0
     assert not link.exists()
+
+
+# ---- the emulator's default bytes, read by ArduPilot's LightWare serial parser --------------
+
+_STRTOF = re.compile(r"[+-]?(\d+\.?\d*|\.\d+)")
+LINEBUF = 10  # AP_RangeFinder_LightWareSerial.h: char linebuf[10]
+
+
+def ardupilot_lightware_text(stream: bytes) -> list[float]:
+    """``AP_RangeFinder_LightWareSerial::get_reading``'s text ("legacy") branch, restated.
+
+    Only digits, '.' and '-' are kept; '\\r' ends a line, which ``strtof`` reads (its
+    longest numeric prefix, 0.0 when there is none); a non-negative value is a valid range.
+    A line reaching the buffer size is discarded. Every other byte is ignored.
+    """
+    ranges, line = [], ""
+    for b in stream:
+        c = chr(b)
+        if c == "\r":
+            m = _STRTOF.match(line)
+            value = float(m.group(0)) if m else 0.0
+            if value >= 0.0:
+                ranges.append(value)
+            line = ""
+        elif c.isdigit() or c in ".-":
+            line += c
+            if len(line) == LINEBUF:
+                line = ""
+    return ranges
+
+
+def _poll_like_ardupilot(device: LW20Device, n: int) -> bytes:
+    """ArduPilot's requests: ``www\\r\\n`` to select serial, then one ``d`` per reading."""
+    out = device.receive(b"www\r\n", 0.0)
+    for i in range(n):
+        out += device.receive(b"d", 0.02 * (i + 1))
+    return out
+
+
+def test_ardupilots_parser_reads_only_true_ranges_from_the_default_emulator():
+    truth = [5.0 + 0.37 * i for i in range(200)]
+    it = iter(truth)
+    device = LW20Device(lambda _t, _a: next(it))
+    read = ardupilot_lightware_text(_poll_like_ardupilot(device, len(truth)))
+    assert read == pytest.approx(truth, abs=0.005)  # every poll, exactly, no extra reading
+
+
+def test_a_banner_would_be_a_false_range_to_ardupilot():
+    """The regression the default guards against: the old invented banner read as 201.6 m."""
+    device = LW20Device(lambda _t, _a: 12.0, banner=b"LW20 1.6.4 ready\r\n")
+    read = ardupilot_lightware_text(_poll_like_ardupilot(device, 3))
+    assert read[0] == pytest.approx(201.6) and read[1:] == [12.0, 12.0, 12.0]
