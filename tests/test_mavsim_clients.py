@@ -9,9 +9,11 @@ from __future__ import annotations
 
 import contextlib
 import math
+import re
 import socket
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -135,3 +137,42 @@ def test_mavproxy_connects_non_interactively_and_sees_commanded_mode(tmp_path):
             text, _ = mavproxy.communicate(timeout=10)
         assert "Mode LOITER" in text or "LOITER>" in text, text
         assert "Mode GUIDED" in text, text
+
+
+def test_mavproxy_shows_and_sets_an_arduplane_parameter_that_the_vehicle_flies(tmp_path):
+    """MAVProxy's own param module: it downloads the list (after its MAVFTP attempt times
+    out), ``param show GUIDED_P`` prints ArduPlane's default 5000, ``param set`` changes it,
+    and the vehicle itself (read back on the companion link) holds the new value."""
+    gcs, comp = _free_udp_port(), _free_udp_port()
+    with autopilot(gcs, comp, tmp_path):
+        mavproxy = subprocess.Popen(
+            [str(Path(sys.executable).with_name("mavproxy.py")), f"--master=udp:127.0.0.1:{gcs}",
+             "--no-state"],
+            cwd=tmp_path, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT, text=True)
+        lines: list[str] = []
+        threading.Thread(target=lambda: lines.extend(iter(mavproxy.stdout.readline, "")),
+                         daemon=True).start()
+
+        def said(pattern: str) -> bool:
+            return any(re.search(pattern, line) for line in list(lines))
+
+        def command(text: str) -> None:
+            mavproxy.stdin.write(text + "\n")
+            mavproxy.stdin.flush()
+
+        try:
+            assert _poll(lambda: said(r"Received \d+ parameters"), 90.0), lines
+            command("param show GUIDED_P")
+            assert _poll(lambda: said(r"GUIDED_P\s+5000"), 10.0), lines
+            command("param set GUIDED_P 12000")
+            time.sleep(1.0)
+            command("param show GUIDED_P")
+            assert _poll(lambda: said(r"GUIDED_P\s+12000"), 10.0), lines
+            link = _companion(comp)
+            link.mav.param_request_read_send(1, 1, b"GUIDED_P", -1)
+            value = link.recv_match(type="PARAM_VALUE", blocking=True, timeout=5)
+            assert value is not None and value.param_value == 12000.0
+        finally:
+            mavproxy.terminate()
+            mavproxy.communicate(timeout=10)
