@@ -297,3 +297,14 @@ def test_every_mode_number_matches_pymavlinks_plane_enum():
                        (RTL, "RTL"), (LOITER, "LOITER"), (GUIDED, "GUIDED"),
                        (INITIALISING, "INITIALIZING")):
         assert mav.enums["PLANE_MODE"][mode].name == "PLANE_MODE_" + name
+
+
+def test_autopilot_cli_refuses_bad_parameters_in_one_line(capsys):
+    from sitl import cli
+
+    assert cli.main(["autopilot", "--param", "GUIDED_Q=1"]) == 2
+    err = capsys.readouterr().err
+    assert "unknown ArduPlane parameter 'GUIDED_Q'" in err and len(err.splitlines()) == 1
+    with pytest.raises(SystemExit):
+        cli.main(["autopilot", "--param", "GUIDED_P"])  # argparse: NAME=NUMBER expected
+    assert "expected NAME=NUMBER" in capsys.readouterr().err
