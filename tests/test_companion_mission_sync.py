@@ -11,79 +11,9 @@ from __future__ import annotations
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from companion.config import parse_config
 from companion.core import CompanionCore
 from companion.link.mission import expected_total
-
-AP = (1, 1)
-LAT0, LON0 = -353632620, 1491652370  # degE7
-CFG = parse_config({"sensors": [{"id": "front", "kind": "laser", "rate_hz": 50.0}]})
-
-
-def _msg(m: mav.MAVLink_message, src: tuple[int, int] = AP) -> mav.MAVLink_message:
-    m._header = mav.MAVLink_header(m.id, srcSystem=src[0], srcComponent=src[1])
-    return m
-
-
-def _items(norths: tuple[float, ...]) -> list[mav.MAVLink_mission_item_int_message]:
-    out = []
-    for seq, north in enumerate((0.0, *norths)):
-        lat = LAT0 + round(north / 111_319.49 * 1e7)
-        out.append(_msg(mav.MAVLink_mission_item_int_message(
-            0, 0, seq, mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, mav.MAV_CMD_NAV_WAYPOINT,
-            0, 1, 0, 0, 0, 0, lat, LON0, 50.0, mav.MAV_MISSION_TYPE_MISSION)))
-    return out
-
-
-class ArduPilotLike:
-    """Answers the download as ArduPilot does and announces total without home."""
-
-    def __init__(self, items: list[mav.MAVLink_mission_item_int_message]) -> None:
-        self.items = items
-        self.request_lists = 0
-        self.seq = 1
-
-    def answer(self, out: list[mav.MAVLink_message]) -> list[mav.MAVLink_message]:
-        replies = []
-        for m in out:
-            kind = m.get_type()
-            if kind == "MISSION_REQUEST_LIST":
-                self.request_lists += 1
-                replies.append(_msg(mav.MAVLink_mission_count_message(
-                    255, 0, len(self.items), mav.MAV_MISSION_TYPE_MISSION)))
-            elif kind == "MISSION_REQUEST_INT":
-                replies.append(self.items[m.seq])
-        return replies
-
-    def telemetry(self, t: float) -> list[mav.MAVLink_message]:
-        north_m = 12.0 * t
-        lat = LAT0 + round(north_m / 111_319.49 * 1e7)
-        return [
-            _msg(mav.MAVLink_heartbeat_message(mav.MAV_TYPE_FIXED_WING,
-                                               mav.MAV_AUTOPILOT_ARDUPILOTMEGA, 0, 10, 4, 3)),
-            _msg(mav.MAVLink_home_position_message(LAT0, LON0, 0, 0, 0, 0, [1, 0, 0, 0],
-                                                   0, 0, 0, 0)),
-            _msg(mav.MAVLink_global_position_int_message(int(t * 1000), lat, LON0, 50_000,
-                                                         50_000, 1200, 0, 0, 0)),
-            _msg(mav.MAVLink_mission_current_message(self.seq, len(self.items) - 1,
-                                                     mav.MISSION_STATE_ACTIVE, 1)),
-        ]
-
-
-def _fly(ap: ArduPilotLike, core: CompanionCore, t0: float, t1: float) -> float:
-    t = t0
-    while t < t1:
-        for m in ap.telemetry(t):
-            ap.answer(core.on_message(m, t))
-        out = core.step(t)
-        replies = ap.answer(out)
-        while replies:  # the mission protocol's turn-arounds
-            nxt = []
-            for r in replies:
-                nxt += ap.answer(core.on_message(r, t))
-            replies = nxt
-        t += 0.1
-    return t
+from tests.companion_helpers import CFG, ArduPilotLike, fly, items, msg, scripted_threat
 
 
 def test_expected_total_excludes_home():
@@ -91,34 +21,108 @@ def test_expected_total_excludes_home():
 
 
 def test_an_ardupilot_total_downloads_the_mission_once():
-    ap = ArduPilotLike(_items((300.0, 600.0, 900.0)))
+    ap = ArduPilotLike(items((300.0, 600.0, 900.0)))
     core = CompanionCore(CFG)
-    _fly(ap, core, 0.0, 20.0)
+    fly(ap, core, 0.0, 20.0)
     assert ap.request_lists == 1
     assert core.path is not None and len(core.mission.items) == 4
 
 
 def test_a_changed_item_count_is_downloaded_again():
-    ap = ArduPilotLike(_items((300.0, 600.0)))
+    ap = ArduPilotLike(items((300.0, 600.0)))
     core = CompanionCore(CFG)
-    t = _fly(ap, core, 0.0, 5.0)
-    ap.items = _items((300.0, 600.0, 900.0))
-    _fly(ap, core, t, 10.0)
+    t = fly(ap, core, 0.0, 5.0)
+    ap.items = items((300.0, 600.0, 900.0))
+    fly(ap, core, t, 10.0)
     assert ap.request_lists == 2 and len(core.mission.items) == 4
 
 
 def test_a_repeated_identical_download_keeps_the_avoidance_state(monkeypatch):
     import companion.core as core_module
 
-    ap = ArduPilotLike(_items((300.0, 600.0, 900.0)))
+    ap = ArduPilotLike(items((300.0, 600.0, 900.0)))
     core = CompanionCore(CFG)
-    t = _fly(ap, core, 0.0, 5.0)
+    t = fly(ap, core, 0.0, 5.0)
     path = core.path
     resets = []
     real = core_module.init_avoid_state
     monkeypatch.setattr(core_module, "init_avoid_state",
                         lambda *a: resets.append(1) or real(*a))
     core.mission.items = None  # force a new download of the same mission
-    _fly(ap, core, t, 8.0)
+    fly(ap, core, t, 8.0)
     assert ap.request_lists == 2 and core.mission.completed == 2
     assert core.path is path and resets == []
+
+
+def test_an_engaged_encounter_keeps_its_waypoint_and_sides_across_a_same_mission_download(
+        monkeypatch):
+    threat = scripted_threat(monkeypatch)
+    ap = ArduPilotLike(items((300.0, 600.0, 900.0)))
+    core = CompanionCore(CFG)
+    t = fly(ap, core, 0.0, 3.0)
+    threat.on = True
+    t = fly(ap, core, t, 5.0)
+    assert core.phase.value == "engaged"
+    before = core.avoid
+    core.mission.items = None  # a re-download of the same mission mid-encounter
+    fly(ap, core, t, 6.0)
+    assert core.mission.completed == 2
+    assert int(core.avoid.waypoint[0]) == int(before.waypoint[0])
+    assert (core.avoid.swirl_side == before.swirl_side).all()
+
+
+def test_same_count_with_moved_waypoints_is_noticed():
+    """A GCS upload that moves waypoints but keeps the count (MISSION_CURRENT unchanged)."""
+    ap = ArduPilotLike(items((300.0, 600.0, 900.0)))
+    core = CompanionCore(CFG)
+    t = fly(ap, core, 0.0, 3.0)
+    first = core.path
+    ap.items = items((300.0, 600.0, 900.0), east=200.0)
+    fly(ap, core, t, t + 40.0)
+    assert core.path is not first
+    assert abs(float(core.path.path.waypoints[0, 0, 0]) - 200.0) < 1.0
+
+
+def test_a_mission_ack_from_the_autopilot_to_another_uploader_triggers_a_download():
+    ap = ArduPilotLike(items((300.0, 600.0, 900.0)))
+    core = CompanionCore(CFG)
+    t = fly(ap, core, 0.0, 3.0)
+    ap.items = items((300.0, 600.0, 900.0), east=100.0)
+    ack = msg(mav.MAVLink_mission_ack_message(255, 190, mav.MAV_MISSION_ACCEPTED,
+                                              mav.MAV_MISSION_TYPE_MISSION))
+    core.on_message(ack, t)
+    fly(ap, core, t, t + 2.0)
+    assert ap.request_lists == 2
+    assert abs(float(core.path.path.waypoints[0, 0, 0]) - 100.0) < 1.0
+
+
+def test_a_spoofed_count_of_zero_on_every_request_is_not_a_permanent_failsafe():
+    """Each request is answered first by a spoofed MISSION_COUNT 0 from the autopilot's id."""
+    ap = ArduPilotLike(items((300.0, 600.0, 900.0)))
+    real = ap.answer
+
+    def answer(out):
+        spoof = [msg(mav.MAVLink_mission_count_message(1, 191, 0, mav.MAV_MISSION_TYPE_MISSION))
+                 for m in out if m.get_type() == "MISSION_REQUEST_LIST"]
+        return spoof + real(out)
+
+    ap.answer = answer
+    core = CompanionCore(CFG)
+    fly(ap, core, 0.0, 10.0)
+    assert core.path is not None
+    assert "no mission path" not in core.health(10.0)["failsafe"]
+    assert core.health(10.0)["mission"]["count_mismatch"] >= 1
+
+
+def test_a_count_of_65535_does_not_stall_the_companion():
+    ap = ArduPilotLike(items((300.0, 600.0, 900.0)))
+    real = ap.answer
+    ap.answer = lambda out: [
+        msg(mav.MAVLink_mission_count_message(1, 191, 65535, mav.MAV_MISSION_TYPE_MISSION))
+        if r.get_type() == "MISSION_COUNT" else r for r in real(out)]
+    core = CompanionCore(CFG)
+    fly(ap, core, 0.0, 10.0)
+    assert core.path is None and "no mission path" in core.health(10.0)["failsafe"]
+    ap.answer = real
+    fly(ap, core, 10.0, 40.0)
+    assert core.path is not None
