@@ -145,6 +145,8 @@ class MavlinkConfig:
     flavour: str = "ardupilot"
     source_system: int = 1
     source_component: int = 191
+    autopilot_sysid: int = 1  # the HEARTBEAT locked on as the autopilot (docs/companion.md)
+    autopilot_compid: int = 1  # 0 = any component of autopilot_sysid
     guidance_rate_hz: float = 10.0
     # The companion app's steering and hand-back (docs/companion.md).
     steering: str = "heading"  # GUIDED_CHANGE_HEADING (43002) or SET_ATTITUDE_TARGET roll
@@ -223,6 +225,8 @@ _AVOID: tuple[_Rule, ...] = (
 _MAVLINK: tuple[_Rule, ...] = (
     ("source_system", "source_system", 1, 255, False),
     ("source_component", "source_component", 1, 255, False),
+    ("autopilot_sysid", "autopilot_sysid", 1, 255, False),
+    ("autopilot_compid", "autopilot_compid", 0, 255, False),
     ("guidance_rate_hz", "guidance_rate_hz", 0.5, 100.0, False),
     ("hand_back_s", "hand_back_s", 0.0, 120.0, False),
     ("course_resend_deg", "course_resend_deg", 0.1, 90.0, False),
@@ -235,6 +239,7 @@ _MAVLINK: tuple[_Rule, ...] = (
 )
 _INT_FIELDS = {
     "confirm_m", "confirm_n", "max_tracks", "diameter_n", "source_system", "source_component",
+    "autopilot_sysid", "autopilot_compid",
     "baud", "bitrate", "radar_id", "azimuth_sign",
 }
 

@@ -6,25 +6,36 @@ Messages from the autopilot and measurements from the drivers go in (``on_messag
 MAVLink messages to send. The asyncio app (``companion/app.py``) only moves bytes and
 calls these at ``guidance_rate_hz``; tests drive the same object on a simulated clock.
 
-The supervisor (what is sent when, docs/companion.md):
+The supervisor (what is sent when, docs/companion.md "Mode changes"). Every wait has a
+timeout; the autopilot's mode is believed when two consecutive HEARTBEATs agree (one
+HEARTBEAT only pauses steering or a retry: a single spoofed one neither ends an
+engagement nor makes the companion fight).
 
 ``MONITOR`` the autopilot flies its mission; the core tracks and assesses threats and
 keeps its waypoint index on the autopilot's MISSION_CURRENT. A repulsive field acting
-(``Guidance.engaged``) while the autopilot is in AUTO and the companion is healthy sends
-DO_SET_MODE GUIDED -> ``ENGAGING``. Any other mode is the pilot's choice: never touched.
+(``Guidance.engaged``) while the autopilot is in AUTO, the companion healthy and the
+encounter not declined by the pilot sends DO_SET_MODE GUIDED -> ``ENGAGING``. Any other
+mode is the pilot's choice: never touched.
 
-``ENGAGING`` waits for the COMMAND_ACK (re-sent after ``ack_timeout_s``). ACCEPTED ->
-``ENGAGED``; a refusal is counted and we go back to ``MONITOR``.
+``ENGAGING`` waits ``ack_timeout_s`` for the COMMAND_ACK; a lost or refused one is retried
+up to ``MODE_ATTEMPTS`` requests in all. ACCEPTED, or GUIDED confirmed by the HEARTBEATs
+after our request (the ACK was lost, or a refusal was spoofed) -> ``ENGAGED``. Out of
+attempts, or the threat or health gone before the switch -> DO_SET_MODE AUTO,
+``HANDING_BACK`` (the request may have worked with its ACK lost: never strand the
+autopilot in GUIDED). A pilot's mode (neither AUTO nor GUIDED) -> ``MONITOR``, encounter
+declined.
 
 ``ENGAGED`` steers (commands.py) every step. After ``hand_back_s`` without a repulsive
 field, or at once on a failsafe, DO_SET_MODE AUTO (after DO_SET_MISSION_CURRENT if the
 guidance has moved past the autopilot's current item) -> ``HANDING_BACK``. If the
-autopilot leaves GUIDED for another reason (pilot, GCS, its own failsafe) the core stops
-steering and goes back to ``MONITOR``.
+autopilot is confirmed in any other mode (pilot, GCS, its own failsafe; AUTO included)
+the core stops steering and goes back to ``MONITOR``, and that encounter is declined: no
+re-engagement until the guidance has had no repulsive field for ``hand_back_s``.
 
-``HANDING_BACK`` waits for the ACK of AUTO (re-sent until accepted) -> ``MONITOR``.
+``HANDING_BACK`` re-sends AUTO every ``ack_timeout_s`` until it is ACCEPTED or the
+HEARTBEATs confirm AUTO (or a pilot's mode) after the request -> ``MONITOR``.
 
-Failsafes: no ego state for more than ``ego_timeout_s`` (no origin, no fresh
+Failsafes: no ego state for more than ``ego_timeout_s`` (no origin, no fresh plausible
 GLOBAL_POSITION_INT), or a configured sensor silent for more than ``sensor_timeout_s``:
 never engage, and hand back to AUTO if engaged. Reasons are listed in ``health()``.
 
@@ -43,6 +54,7 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from companion.avoid.guidance import AvoidState, guidance_step, init_avoid_state
+from companion.avoid.path import PathBatch
 from companion.batch import EgoBatch, Guidance, SensorFrameBatch
 from companion.config import Config, ConfigError
 from companion.fusion.pipeline import fusion_step, init_tracker
@@ -66,6 +78,11 @@ HEARTBEAT_PERIOD_S = 1.0
 HOME_REQUEST_PERIOD_S = 2.0
 MODE_GRACE_S = 0.5  # a HEARTBEAT this soon after our accepted mode change may predate it
 LINK_TIMEOUT_S = 3.0
+MODE_ATTEMPTS = 3  # DO_SET_MODE GUIDED requests per encounter before giving up
+MISSION_RECHECK_S = 30.0  # [PROP] re-download this often in MONITOR: a same-count upload
+GROUND_SPEED_FACTOR = 3.0  # [PROP] plausible ground speed: this × airframe.speed_mps
+ACCEPTED_AUTOPILOTS = frozenset({mav.MAV_AUTOPILOT_ARDUPILOTMEGA})
+ACCEPTED_TYPES = frozenset({mav.MAV_TYPE_FIXED_WING})
 
 
 class Phase(enum.Enum):
@@ -86,6 +103,12 @@ def check_supported(cfg: Config) -> None:
                           "see docs/companion.md 'PX4')")
 
 
+def path_batch(path: MissionPath) -> PathBatch:
+    """The guidance's one-lane ``PathBatch`` of the mission's local waypoints."""
+    return PathBatch(np.asarray(path.points, dtype=float)[None, :, :],
+                     np.array([len(path.points)], dtype=np.int64))
+
+
 class CompanionCore:
     """The companion's per-step logic; see the module docstring for the supervisor."""
 
@@ -94,7 +117,8 @@ class CompanionCore:
         self.cfg = cfg
         mc = cfg.mavlink
         self.own: Target = (mc.source_system, mc.source_component)
-        self.ego = EgoTracker(mc.ego_timeout_s)
+        self.ego = EgoTracker(mc.ego_timeout_s,
+                              max_speed_mps=GROUND_SPEED_FACTOR * cfg.airframe.speed_mps)
         self.inbox = SensorInbox(cfg)
         self.mission = MissionDownload()
         self.guard = Guard(cfg)
@@ -104,20 +128,31 @@ class CompanionCore:
         self.sensor_range_m = max((s.range_m for s in cfg.sensors), default=0.0)
         self.target: Target | None = None
         self.path: MissionPath | None = None
+        self.path_batch: PathBatch | None = None
         self.avoid: AvoidState | None = None
         self.guidance: Guidance | None = None
         self.phase = Phase.MONITOR
-        self.mode: int | None = None
+        self.mode: int | None = None  # confirmed by two agreeing HEARTBEATs
         self.counts = {"engagements": 0, "hand_backs": 0, "failsafe_hand_backs": 0,
-                       "overridden": 0, "dropped_messages": 0}
+                       "overridden": 0, "dropped_messages": 0, "engage_give_ups": 0,
+                       "guided_by_heartbeat": 0, "relocks": 0, "link_returns": 0}
+        self.ignored: dict[str, int] = {}
+        self._hb_mode: int | None = None  # the latest HEARTBEAT's mode (not yet believed)
+        self._mode_confirm_t = -math.inf  # when self.mode was last confirmed
         self._mode_set_t = -math.inf
+        self._request_t = -math.inf  # our last DO_SET_MODE
+        self._attempts = 0
         self._retry_t = -math.inf
         self._calm_since: float | None = None
+        self._declined: int | None = None  # driving track of an encounter the pilot ended
+        self._declined_calm: float | None = None
         self._last_step_t: float | None = None
         self._next_heartbeat_t = -math.inf
         self._home_request_t = -math.inf
         self._intervals_sent = False
         self._mission_done = 0
+        self._mission_stale_flag = False
+        self._mission_t = -math.inf
         self._path_items: list[tuple[object, ...]] = []
         self._reasons: list[str] = ["no autopilot heartbeat"]
 
@@ -127,17 +162,28 @@ class CompanionCore:
         """One message from the link at ``t``; returns replies due at once (mission protocol)."""
         kind = msg.get_type()
         src = (msg.get_srcSystem(), msg.get_srcComponent())
-        if (kind == "HEARTBEAT" and self.target is None and src[0] == self.own[0]
-                and msg.autopilot != mav.MAV_AUTOPILOT_INVALID):
-            self.target = src
-        if self.target is None or src != self.target:
+        if kind == "HEARTBEAT":
+            reason = self._not_the_autopilot(msg, src)
+            if reason is not None:
+                self._ignore(reason)
+                return []
+            if src != self.target and not self._lock(src, t):
+                self._ignore("source")
+                return []
+            if t - self.ego.heartbeat_t > LINK_TIMEOUT_S and math.isfinite(self.ego.heartbeat_t):
+                self.counts["link_returns"] += 1
+                self._intervals_sent = False  # the autopilot may have lost them (or rebooted)
+            self._on_mode(int(msg.custom_mode), t)
+        elif self.target is None or src != self.target:
+            self._ignore("source")
             return []
-        if kind == "HEARTBEAT" and t - self._mode_set_t >= MODE_GRACE_S:
-            self.mode = int(msg.custom_mode)
         if kind == "COMMAND_ACK":
             self._on_ack(msg, t)
             return []
+        if kind == "MISSION_ACK" and self._is_upload_ack(msg):
+            self._mission_stale_flag = True  # someone else uploaded a mission
         self.ego.on_message(msg, t)
+        self.mission.announced = self.ego.mission_total
         return self.mission.on_message(msg, t)
 
     def on_measurement(self, m: Return | Scan, t: float) -> None:
@@ -146,27 +192,70 @@ class CompanionCore:
     def on_frame(self, frame: SensorFrameBatch, t: float) -> None:
         self.inbox.put_frame(frame, t)
 
+    def _ignore(self, reason: str) -> None:
+        self.ignored[reason] = self.ignored.get(reason, 0) + 1
+
+    def _not_the_autopilot(self, msg: mav.MAVLink_message, src: Target) -> str | None:
+        """Why a HEARTBEAT is not the configured autopilot's, or None if it is."""
+        mc = self.cfg.mavlink
+        if src[0] != mc.autopilot_sysid:
+            return "sysid"
+        if mc.autopilot_compid and src[1] != mc.autopilot_compid:
+            return "compid"
+        if msg.autopilot not in ACCEPTED_AUTOPILOTS:
+            return "autopilot"
+        if msg.type not in ACCEPTED_TYPES:
+            return "type"
+        return None
+
+    def _lock(self, src: Target, t: float) -> bool:
+        """Lock on ``src``: the first match, or a new one after the locked one fell silent."""
+        if self.target is not None:
+            if t - self.ego.heartbeat_t <= LINK_TIMEOUT_S:
+                return False
+            self.counts["relocks"] += 1
+        self.target = src
+        self._intervals_sent = False
+        self.mode = self._hb_mode = None
+        return True
+
+    def _is_upload_ack(self, msg: mav.MAVLink_message) -> bool:
+        """The autopilot's MISSION_ACK ACCEPTED of a mission upload addressed to another node."""
+        return (msg.type == mav.MAV_MISSION_ACCEPTED
+                and getattr(msg, "mission_type", 0) == mav.MAV_MISSION_TYPE_MISSION
+                and (msg.target_system, msg.target_component) != self.own)
+
+    def _on_mode(self, mode: int, t: float) -> None:
+        """A HEARTBEAT's custom_mode: believed when two in a row agree (or the first)."""
+        if t - self._mode_set_t < MODE_GRACE_S:
+            return
+        if self.mode is None or mode == self._hb_mode:
+            self.mode, self._mode_confirm_t = mode, t
+        self._hb_mode = mode
+
+    def _confirmed_since(self, mode: int, since: float) -> bool:
+        return self.mode == mode and self._mode_confirm_t > since
+
     def _on_ack(self, msg: mav.MAVLink_message, t: float) -> None:
         ours = (getattr(msg, "target_system", 0), getattr(msg, "target_component", 0))
         if ours != (0, 0) and ours != self.own:
             return  # someone else's command
         command, result = self.acks.on_ack(msg)
-        if command != SET_MODE:
+        if command != SET_MODE or self.phase not in (Phase.ENGAGING, Phase.HANDING_BACK):
             return
-        accepted = result == mav.MAV_RESULT_ACCEPTED
-        if self.phase is Phase.ENGAGING:
-            if accepted:
-                self.phase, self.mode, self._mode_set_t = Phase.ENGAGED, GUIDED, t
-                self.steering.reset()
-                self._calm_since = None
+        if result == mav.MAV_RESULT_ACCEPTED:
+            if self.phase is Phase.ENGAGING:
+                self._engaged(t)
             else:
                 self.phase = Phase.MONITOR
-                self._retry_t = t + self.cfg.mavlink.ack_timeout_s
-        elif self.phase is Phase.HANDING_BACK:
-            if accepted:
-                self.phase, self.mode, self._mode_set_t = Phase.MONITOR, AUTO, t
-            else:
-                self._retry_t = t + self.cfg.mavlink.ack_timeout_s
+            self.mode, self._mode_set_t = (GUIDED if self.phase is Phase.ENGAGED else AUTO), t
+        elif result != mav.MAV_RESULT_IN_PROGRESS:
+            self._retry_t = t + self.cfg.mavlink.ack_timeout_s
+
+    def _engaged(self, t: float) -> None:
+        self.phase = Phase.ENGAGED
+        self.steering.reset()
+        self._calm_since = None
 
     # ------------------------------------------------------------------ the step
 
@@ -184,6 +273,7 @@ class CompanionCore:
         self._update_path()
         self.guidance = None
         if ego is not None and self.path is not None and self.avoid is not None:
+            assert self.path_batch is not None
             self.tracker = fusion_step(self.tracker, self.inbox.frames(),
                                        self._sensor_ego(ego, t), t, self.cfg)
             avoid = self.avoid
@@ -191,7 +281,7 @@ class CompanionCore:
                 avoid = replace(avoid, waypoint=np.array(
                     [self.path.index_of_seq(self.ego.mission_seq)], dtype=np.int64))
             self.guidance, self.avoid = guidance_step(
-                avoid, ego, self.tracker.tracks, self.path.path, dt, self.cfg,
+                avoid, ego, self.tracker.tracks, self.path_batch, dt, self.cfg,
                 self.sensor_range_m)
         self._reasons = self._failsafe_reasons(t, ego)
         out += self._supervise(t, ego)
@@ -215,8 +305,15 @@ class CompanionCore:
         return ego if yaw is None else replace(ego, heading=np.array([yaw]))
 
     def _link_setup(self, t: float) -> list[mav.MAVLink_message]:
+        """Stream rates (again after a reboot or a link return), HOME, the mission download."""
         assert self.target is not None
         out: list[mav.MAVLink_message] = []
+        if self.ego.rebooted:
+            self.ego.rebooted = False
+            self._intervals_sent = False
+            self._home_request_t = -math.inf
+            self._mission_stale_flag = True
+            out.append(self._request_home())
         if not self._intervals_sent:
             self._intervals_sent = True
             interval_us = 1e6 / self.cfg.mavlink.guidance_rate_hz
@@ -226,27 +323,36 @@ class CompanionCore:
                     0, 0, 0, 0, 0))
         if self.ego.frame is None and t - self._home_request_t >= HOME_REQUEST_PERIOD_S:
             self._home_request_t = t
-            out.append(mav.MAVLink_command_long_message(
-                *self.target, mav.MAV_CMD_REQUEST_MESSAGE, 0,
-                mav.MAVLINK_MSG_ID_HOME_POSITION, 0, 0, 0, 0, 0, 0))
-        if not self.mission.active and self._mission_stale():
+            out.append(self._request_home())
+        if not self.mission.active and self._mission_stale(t):
+            self._mission_stale_flag = False
+            self._mission_t = t
             out += self.mission.start(self.target, t)
         out += self.mission.poll(t)
         return out
 
-    def _mission_stale(self) -> bool:
-        """True when no mission is held or the autopilot announces another item count.
+    def _request_home(self) -> mav.MAVLink_message:
+        assert self.target is not None
+        return mav.MAVLink_command_long_message(
+            *self.target, mav.MAV_CMD_REQUEST_MESSAGE, 0, mav.MAVLINK_MSG_ID_HOME_POSITION,
+            0, 0, 0, 0, 0, 0)
 
-        MISSION_CURRENT.total counts the mission *without* home (ArduPilot's
-        ``GCS_MAVLINK::send_mission_current`` sends ``num_commands() - 1``, as the MAVLink
-        message definition says), while the download's MISSION_COUNT includes item 0
-        (home). Comparing the two raw numbers re-downloaded the mission every poll on the
-        real firmware (docs/companion.md "Mission sync").
+    def _mission_stale(self, t: float) -> bool:
+        """True when the held mission may not be the autopilot's (docs/companion.md).
+
+        No mission held; an announced item count that differs (MISSION_CURRENT.total
+        counts the mission *without* home: ArduPilot's ``GCS_MAVLINK::send_mission_current``
+        sends ``num_commands() - 1``, while the download's MISSION_COUNT includes home);
+        an upload announced by the autopilot's MISSION_ACK to another node, or a reboot;
+        or, in MONITOR, ``MISSION_RECHECK_S`` since the last download (an upload that
+        keeps the count is announced by nothing the companion is sure to see).
         """
-        if self.mission.items is None:
+        if self.mission.items is None or self._mission_stale_flag:
             return True
         total = self.ego.mission_total
-        return total is not None and total != expected_total(len(self.mission.items))
+        if total is not None and total != expected_total(len(self.mission.items)):
+            return True
+        return self.phase is Phase.MONITOR and t - self._mission_t >= MISSION_RECHECK_S
 
     def _update_path(self) -> None:
         """(Re)build the path after a completed download, once the origin is known.
@@ -263,14 +369,19 @@ class CompanionCore:
             return
         self._path_items = items
         self.path = mission_path(self.mission.items, self.ego.frame)
-        self.avoid = None if self.path is None else init_avoid_state(self.path.path, self.cfg)
+        self.path_batch = None if self.path is None else path_batch(self.path)
+        self.avoid = (None if self.path_batch is None
+                      else init_avoid_state(self.path_batch, self.cfg))
 
     def _failsafe_reasons(self, t: float, ego: EgoBatch | None) -> list[str]:
         reasons = []
         if t - self.ego.heartbeat_t > LINK_TIMEOUT_S:
             reasons.append("no autopilot heartbeat")
         if ego is None:
-            reasons.append("no ego state" if self.ego.frame is not None else "no home position")
+            if self.ego.frame is None:
+                reasons.append("no home position")
+            else:
+                reasons.append("ego implausible" if self.ego.implausible(t) else "no ego state")
         if self.path is None:
             reasons.append("no mission path")
         limit = self.cfg.mavlink.sensor_timeout_s
@@ -281,35 +392,93 @@ class CompanionCore:
     # ------------------------------------------------------------------ the supervisor
 
     def _supervise(self, t: float, ego: EgoBatch | None) -> list[mav.MAVLink_message]:
-        assert self.target is not None
-        mc = self.cfg.mavlink
         healthy = not self._reasons
         threat = self.guidance is not None and bool(self.guidance.engaged[0])
+        self._update_declined(t, threat)
         if self.phase is Phase.MONITOR:
-            if threat and healthy and self.mode == AUTO and t >= self._retry_t:
-                self.phase = Phase.ENGAGING
+            if (threat and healthy and self.mode == AUTO and t >= self._retry_t
+                    and self._declined is None):
+                self.phase, self._attempts = Phase.ENGAGING, 0
                 self.counts["engagements"] += 1
-                return self._set_mode(GUIDED, t)
+                return self._request(GUIDED, t)
             return []
         if self.phase is Phase.ENGAGING:
-            if self.acks.overdue(SET_MODE, t, mc.ack_timeout_s):
-                if threat and healthy:
-                    return self._set_mode(GUIDED, t)
-                self.phase = Phase.MONITOR
-            return []
+            return self._engaging(t, threat and healthy)
         if self.phase is Phase.HANDING_BACK:
-            if self.acks.overdue(SET_MODE, t, mc.ack_timeout_s) or (
-                    not self.acks.waiting(SET_MODE) and t >= self._retry_t):
-                return self._set_mode(AUTO, t)
+            return self._handing_back(t)
+        return self._engaged_step(t, ego, threat, healthy)
+
+    def _update_declined(self, t: float, threat: bool) -> None:
+        """An encounter the pilot ended stays declined until ``hand_back_s`` without threat."""
+        if self._declined is None:
+            return
+        if threat:
+            self._declined_calm = None
+        elif self._declined_calm is None:
+            self._declined_calm = t
+        elif t - self._declined_calm >= self.cfg.mavlink.hand_back_s - 1e-9:
+            self._declined = self._declined_calm = None
+
+    def _decline(self, t: float) -> None:
+        g = self.guidance
+        self._declined = -1 if g is None else int(g.track_id[0])
+        self._declined_calm = None
+        self.phase = Phase.MONITOR
+
+    def _pilot_mode(self, since: float) -> bool:
+        """A mode neither AUTO nor GUIDED confirmed after ``since``: the pilot's choice."""
+        return (self.mode is not None and self.mode not in (AUTO, GUIDED)
+                and self._mode_confirm_t > since)
+
+    def _engaging(self, t: float, wanted: bool) -> list[mav.MAVLink_message]:
+        if self._confirmed_since(GUIDED, self._request_t):
+            self.counts["guided_by_heartbeat"] += 1  # the ACK was lost (or spoofed away)
+            self._engaged(t)
             return []
-        # ENGAGED
+        if self._pilot_mode(self._request_t):
+            self.counts["overridden"] += 1
+            self._decline(t)
+            return []
+        if not wanted:
+            return self._hand_back(t, count=False)
+        timeout = self.cfg.mavlink.ack_timeout_s
+        overdue = self.acks.overdue(SET_MODE, t, timeout)
+        refused = not self.acks.waiting(SET_MODE) and t >= self._retry_t
+        if not (overdue or refused):
+            return []
+        if self._hb_mode not in (None, AUTO, GUIDED):
+            return []  # one HEARTBEAT says a pilot's mode: wait for the next before retrying
+        if self._attempts >= MODE_ATTEMPTS:
+            self.counts["engage_give_ups"] += 1
+            out = self._hand_back(t, count=False)
+            self._declined, self._declined_calm = -1, None
+            return out
+        return self._request(GUIDED, t)
+
+    def _handing_back(self, t: float) -> list[mav.MAVLink_message]:
+        if self._confirmed_since(AUTO, self._request_t) or self._pilot_mode(self._request_t):
+            self.phase = Phase.MONITOR
+            self.acks.overdue(SET_MODE, t, -math.inf)  # stop waiting
+            return []
+        timeout = self.cfg.mavlink.ack_timeout_s
+        if self.acks.overdue(SET_MODE, t, timeout) or (
+                not self.acks.waiting(SET_MODE) and t >= self._retry_t):
+            return self._request(AUTO, t)
+        return []
+
+    def _engaged_step(self, t: float, ego: EgoBatch | None, threat: bool,
+                      healthy: bool) -> list[mav.MAVLink_message]:
+        assert self.target is not None
+        mc = self.cfg.mavlink
         if not healthy:
             self.counts["failsafe_hand_backs"] += 1
             return self._hand_back(t)
         if self.mode != GUIDED:
             self.counts["overridden"] += 1
-            self.phase = Phase.MONITOR
+            self._decline(t)
             return []
+        if self._hb_mode not in (None, GUIDED) and t - self._mode_set_t >= MODE_GRACE_S:
+            return []  # one HEARTBEAT says otherwise: hold off until the next one
         assert self.guidance is not None and ego is not None
         out: list[mav.MAVLink_message] = []
         sp = self.guard.setpoint(self.guidance, ego)
@@ -323,22 +492,27 @@ class CompanionCore:
                 out += self._hand_back(t)
         return out
 
-    def _set_mode(self, mode: int, t: float) -> list[mav.MAVLink_message]:
+    def _request(self, mode: int, t: float) -> list[mav.MAVLink_message]:
         assert self.target is not None
+        if mode == GUIDED:
+            self._attempts += 1
+        self._request_t = t
+        self._retry_t = t + self.cfg.mavlink.ack_timeout_s
         self.acks.expect(SET_MODE, t)
         return [set_mode_message(self.target, mode)]
 
-    def _hand_back(self, t: float) -> list[mav.MAVLink_message]:
+    def _hand_back(self, t: float, count: bool = True) -> list[mav.MAVLink_message]:
         assert self.target is not None
         self.phase = Phase.HANDING_BACK
-        self.counts["hand_backs"] += 1
+        if count:
+            self.counts["hand_backs"] += 1
         out: list[mav.MAVLink_message] = []
         current = self.ego.mission_seq
         if self.path is not None and self.avoid is not None and current is not None:
             seq = self.path.seq_of_index(int(self.avoid.waypoint[0]))
             if seq > current:
                 out.append(set_mission_current_message(self.target, seq))
-        return out + self._set_mode(AUTO, t)
+        return out + self._request(AUTO, t)
 
     # ------------------------------------------------------------------ reporting
 
@@ -358,15 +532,22 @@ class CompanionCore:
         g = self.guidance
         return {
             "phase": self.phase.value,
+            "autopilot": self.target,
             "autopilot_mode": self.mode,
             "failsafe": list(self._reasons),
             "ego_age_s": self.ego.position_age(t),
+            "ego_rejected": dict(self.ego.rejected),
+            "reboots": self.ego.reboots,
+            "ignored": dict(self.ignored),
             "sensor_age_s": self.inbox.ages(t),
             "tracks": int(tracks.active.sum()),
             "confirmed": int((tracks.active & tracks.confirmed).sum()),
             "threat": None if g is None else bool(g.engaged[0]),
             "driving_track": None if g is None else int(g.track_id[0]),
+            "declined_track": self._declined,
             "mission_seq": self.ego.mission_seq,
+            "mission": {"downloads": self.mission.completed, "restarts": self.mission.restarts,
+                        "count_mismatch": self.mission.count_mismatch},
             "waypoint_index": None if self.avoid is None else int(self.avoid.waypoint[0]),
             "setpoints_sent": self.steering.sent,
             "bad_guidance_records": self.guard.bad_records,

@@ -20,7 +20,7 @@ def test_a_generic_heartbeat_first_does_not_become_the_autopilot():
     fly(ap, core, 0.0, 5.0)
     assert core.target == AP
     assert core.path is not None and core.health(5.0)["failsafe"] == []
-    assert core.health(5.0)["ignored"]["autopilot"] == 1
+    assert core.health(5.0)["ignored"] == {"compid": 1}
 
 
 def test_everything_else_is_ignored_and_counted_per_reason():

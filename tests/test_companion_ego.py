@@ -50,12 +50,12 @@ def test_slow_flight_takes_the_course_from_the_attitude_yaw():
     assert abs(e.heading[0]) < 1e-9  # yaw 90° (east) -> ENU 0, not the 0.1 m/s track
 
 
-def test_mode_mission_and_airspeed_are_kept():
+def test_mission_and_airspeed_are_kept():
     ego = EgoTracker(timeout_s=1.0)
     ego.on_message(mav.MAVLink_heartbeat_message(1, 3, 0, 15, 4, 3), 1.0)
     ego.on_message(mav.MAVLink_mission_current_message(4, 7, 2, 1), 1.0)
     ego.on_message(mav.MAVLink_vfr_hud_message(15.5, 14.0, 90, 50, 100.0, 0.0), 1.0)
-    assert (ego.mode, ego.mission_seq, ego.mission_total, ego.airspeed_mps) == (15, 4, 7, 15.5)
+    assert (ego.mission_seq, ego.mission_total, ego.airspeed_mps) == (4, 7, 15.5)
 
 
 def test_boot_clock_uses_the_least_delayed_message_and_survives_a_reboot():
@@ -81,7 +81,7 @@ def test_mission_path_keeps_positional_nav_items_and_maps_seqs():
              _item(5, mav.MAV_CMD_NAV_LOITER_UNLIM, 500, 0)]
     mp = mission_path(items, FRAME)
     assert mp is not None and mp.seqs == (1, 3, 5)
-    assert np.allclose(mp.path.waypoints[0], [[0, 100], [50, 300], [0, 500]], atol=0.01)
+    assert np.allclose(mp.points, [[0, 100], [50, 300], [0, 500]], atol=0.01)
     assert [mp.index_of_seq(s) for s in (1, 2, 3, 4, 5, 9)] == [0, 1, 1, 2, 2, 2]
     assert mp.seq_of_index(1) == 3 and mp.seq_of_index(7) == 5
     assert mission_path(items[:1], FRAME) is None

@@ -80,7 +80,7 @@ def test_same_count_with_moved_waypoints_is_noticed():
     ap.items = items((300.0, 600.0, 900.0), east=200.0)
     fly(ap, core, t, t + 40.0)
     assert core.path is not first
-    assert abs(float(core.path.path.waypoints[0, 0, 0]) - 200.0) < 1.0
+    assert abs(float(core.path.points[0][0]) - 200.0) < 1.0
 
 
 def test_a_mission_ack_from_the_autopilot_to_another_uploader_triggers_a_download():
@@ -93,7 +93,7 @@ def test_a_mission_ack_from_the_autopilot_to_another_uploader_triggers_a_downloa
     core.on_message(ack, t)
     fly(ap, core, t, t + 2.0)
     assert ap.request_lists == 2
-    assert abs(float(core.path.path.waypoints[0, 0, 0]) - 100.0) < 1.0
+    assert abs(float(core.path.points[0][0]) - 100.0) < 1.0
 
 
 def test_a_spoofed_count_of_zero_on_every_request_is_not_a_permanent_failsafe():

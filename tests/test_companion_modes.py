@@ -33,7 +33,7 @@ def _engaged(monkeypatch):
 
 
 def test_a_lost_guided_ack_with_the_autopilot_in_guided_steers(monkeypatch):
-    threat, ap, core, t = _engaged(monkeypatch)
+    _threat, ap, core, t = _engaged(monkeypatch)
     ap.lose_acks_until = t + 3.5  # the link drops right after the switch
     t = fly(ap, core, t, t + 6.0)
     assert ap.mode == GUIDED
@@ -60,7 +60,7 @@ def test_a_spoofed_denied_ack_does_not_strand_the_autopilot_in_guided(monkeypatc
 
 
 def test_refused_guided_retries_a_bounded_number_of_times_then_returns_to_auto(monkeypatch):
-    threat, ap, core, t = _engaged(monkeypatch)
+    _threat, ap, core, t = _engaged(monkeypatch)
     ap.deny_modes = 100
     t = fly(ap, core, t, t + 30.0)
     guided_requests = [m for _, m in ap.set_modes if m == GUIDED]
@@ -87,7 +87,7 @@ def test_the_gcs_selecting_auto_mid_avoidance_ends_the_encounter(monkeypatch):
 
 
 def test_one_spoofed_auto_heartbeat_neither_ends_nor_fights(monkeypatch):
-    threat, ap, core, t = _engaged(monkeypatch)
+    _threat, ap, core, t = _engaged(monkeypatch)
     t = fly(ap, core, t, t + 2.0)
     assert core.phase.value == "engaged"
     spoofed = [False]
@@ -105,9 +105,8 @@ def test_one_spoofed_auto_heartbeat_neither_ends_nor_fights(monkeypatch):
 
 
 def test_a_pilot_mode_while_engaging_ends_the_encounter(monkeypatch):
-    threat, ap, core, t = _engaged(monkeypatch)
-    ap.lose_acks_until = t + 1.5
-    ap.deny_modes = 1  # the switch does not happen ...
+    _threat, ap, core, t = _engaged(monkeypatch)
+    ap.deny_modes = 1  # the switch is refused ...
     t = fly(ap, core, t, t + 0.5)
     ap.mode = mav.PLANE_MODE_FLY_BY_WIRE_A  # ... and the pilot takes FBWA
     t = fly(ap, core, t, t + 10.0)

@@ -42,7 +42,8 @@ from companion.batch import EgoBatch, Guidance
 from companion.config import Config
 from companion.link.frames import enu_rad_to_ned_deg, enu_roll_to_ned
 
-MANUAL, AUTO, RTL, LOITER, GUIDED = 0, 10, 11, 12, 15  # ArduPlane Mode::Number
+# ArduPlane's Mode::Number, as pymavlink's PLANE_MODE enum gives them.
+AUTO, LOITER, GUIDED = mav.PLANE_MODE_AUTO, mav.PLANE_MODE_LOITER, mav.PLANE_MODE_GUIDED
 HEADING_TYPE_COURSE = 0
 ROLL_ONLY_MASK = 198  # 0b1100_0110: ignore attitude, pitch/yaw rate, throttle; roll from q
 SET_MODE = mav.MAV_CMD_DO_SET_MODE

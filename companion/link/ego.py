@@ -16,7 +16,15 @@ the batch-1 ``EgoBatch`` of the core at the time the shell asks for (``ego(t)``)
 ``ego(t)`` is None while the origin is unknown or the position is older than the
 timeout: the caller treats that as the "no ego state" failsafe.
 
-``mission_path`` turns downloaded mission items into the guidance's ``PathBatch``: the
+Every fix passes plausibility gates first (docs/companion.md "Ego plausibility"): lat/lon
+in range and within ``MAX_RANGE_M`` of home, ground speed within the airframe's bound,
+``time_boot_ms`` not going back (a step back of more than ``REBOOT_BACK_MS`` is a reboot:
+counted in ``reboots`` and flagged for the core), and no jump from the last accepted fix
+beyond max(speed) × dt + ``JUMP_MARGIN_M``. A rejected message is counted in ``rejected``
+by reason and never reaches the guidance; a run of rejected fixes that agree with each
+other replaces the reference only once the accepted one is older than the timeout.
+
+``mission_path`` turns downloaded mission items into plain local waypoints: the
 NAV items that carry a position, in sequence order, with the mission seq of each
 waypoint so the guidance's waypoint index and the autopilot's current item can be
 mapped both ways.
@@ -32,7 +40,6 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from companion.avoid.limits import wrap_angle
-from companion.avoid.path import PathBatch
 from companion.batch import EgoBatch
 from companion.link.frames import (
     LocalFrame,
@@ -43,6 +50,9 @@ from companion.link.frames import (
 )
 
 MIN_COURSE_SPEED = 1.0  # m/s: below this the ground track gives no usable course
+JUMP_MARGIN_M = 25.0  # [PROP] a fix may sit this far from the last one beyond speed × dt
+MAX_RANGE_M = 100_000.0  # [PROP] a fix this far from home is not this small aircraft
+REBOOT_BACK_MS = 1000  # time_boot_ms this far back: the autopilot restarted
 
 # NAV commands whose lat/lon is a place the aircraft flies to (ArduPlane's mission).
 POSITION_NAV_COMMANDS = frozenset({
@@ -54,9 +64,14 @@ POSITION_NAV_COMMANDS = frozenset({
 
 @dataclass(frozen=True)
 class MissionPath:
-    """The guidance path and, per waypoint, the mission sequence number it came from."""
+    """The mission's positional waypoints (local ENU, m) and the mission seq of each.
 
-    path: PathBatch
+    Plain numbers: the core turns ``points`` into the guidance's ``PathBatch`` (the link
+    does not depend on the guidance code). ``seqs`` maps the guidance's waypoint index and
+    the autopilot's current item both ways.
+    """
+
+    points: tuple[tuple[float, float], ...]
     seqs: tuple[int, ...]
 
     def index_of_seq(self, seq: int) -> int:
@@ -72,24 +87,27 @@ class MissionPath:
 
 def mission_path(items: Sequence[mav.MAVLink_mission_item_int_message],
                  frame: LocalFrame) -> MissionPath | None:
-    """The NAV-with-position items (seq ≥ 1; item 0 is home) as a one-lane ``PathBatch``.
+    """The NAV-with-position items (seq ≥ 1; item 0 is home) as local waypoints.
 
-    Items at lat = lon = 0 mean "here" to ArduPilot and have no fixed place: skipped.
-    DO_JUMP is not unrolled: while the autopilot flies AUTO its MISSION_CURRENT is
-    authoritative and resynchronises the guidance's waypoint. None if no item qualifies.
+    Items at lat = lon = 0 mean "here" to ArduPilot and have no fixed place: skipped, as
+    are items outside the lat/lon range. DO_JUMP is not unrolled: while the autopilot
+    flies AUTO its MISSION_CURRENT is authoritative and resynchronises the guidance's
+    waypoint. None if no item qualifies.
     """
     pts: list[tuple[float, float]] = []
     seqs: list[int] = []
     for it in sorted(items, key=lambda m: m.seq):
-        if it.seq < 1 or it.command not in POSITION_NAV_COMMANDS or (it.x == 0 and it.y == 0):
+        if (it.seq < 1 or it.command not in POSITION_NAV_COMMANDS or (it.x == 0 and it.y == 0)
+                or not lat_lon_in_range(it.x, it.y)):
             continue
         pts.append(frame.to_local(deg_e7_to_deg(it.x), deg_e7_to_deg(it.y)))
         seqs.append(int(it.seq))
-    if not pts:
-        return None
-    path = PathBatch(np.asarray(pts, dtype=float)[None, :, :],
-                     np.array([len(pts)], dtype=np.int64))
-    return MissionPath(path, tuple(seqs))
+    return MissionPath(tuple(pts), tuple(seqs)) if pts else None
+
+
+def lat_lon_in_range(lat_e7: int, lon_e7: int) -> bool:
+    """Latitude within ±90°, longitude within ±180° (degE7), as the MAVLink fields define."""
+    return abs(lat_e7) <= 900_000_000 and abs(lon_e7) <= 1_800_000_000
 
 
 @dataclass
@@ -127,17 +145,23 @@ class BootClock:
 class EgoTracker:
     """Latest telemetry of the autopilot, and the ``EgoBatch`` it implies at a time ``t``."""
 
-    def __init__(self, timeout_s: float) -> None:
+    def __init__(self, timeout_s: float, max_speed_mps: float = math.inf) -> None:
         self.timeout_s = timeout_s
+        self.max_speed_mps = max_speed_mps
         self.frame: LocalFrame | None = None
-        self.mode: int | None = None  # HEARTBEAT.custom_mode
-        self.mode_t: float = -math.inf
         self.heartbeat_t: float = -math.inf
         self.mission_seq: int | None = None
         self.mission_total: int | None = None
+        self.mission_id: int | None = None  # MISSION_CURRENT.mission_id where sent (newer)
         self.airspeed_mps: float | None = None
         self.alt_rel_m: float | None = None
+        self.rejected: dict[str, int] = {}
+        self.reject_t: float = -math.inf  # when the gates last refused a fix
+        self.reboots = 0
+        self.rebooted = False  # set on a reboot; the core clears it after re-requesting
         self._fix: _Fix | None = None
+        self._candidate: _Fix | None = None  # the last rejected fix (a new consistent run?)
+        self._boot_ms: int | None = None
         self._pending_fix: tuple[mav.MAVLink_message, float] | None = None
         self._yaw: tuple[float, float, float] | None = None  # (t, ENU yaw, ENU yaw rate)
         self.clock = BootClock()
@@ -146,7 +170,6 @@ class EgoTracker:
         """Take one message from the autopilot (others are ignored), received at ``t``."""
         kind = msg.get_type()
         if kind == "HEARTBEAT":
-            self.mode, self.mode_t = int(msg.custom_mode), t
             self.heartbeat_t = t
         elif kind == "GLOBAL_POSITION_INT":
             self._on_position(msg, t)
@@ -164,23 +187,73 @@ class EgoTracker:
             self.mission_seq = int(msg.seq)
             total = getattr(msg, "total", 0)  # MAVLink 2 extension; 0 = not sent
             self.mission_total = int(total) if total else self.mission_total
+            self.mission_id = getattr(msg, "mission_id", None) or self.mission_id
         elif kind == "HOME_POSITION" and self.frame is None and (msg.latitude or msg.longitude):
+            if not (lat_lon_in_range(msg.latitude, msg.longitude)
+                    and abs(msg.latitude) < 890_000_000):  # the local frame's own bound
+                self._reject("lat_lon_range", t)
+                return
             self.frame = LocalFrame.from_deg_e7(msg.latitude, msg.longitude)
             if self._pending_fix is not None:
                 self._on_position(*self._pending_fix)
                 self._pending_fix = None
 
+    def _reject(self, reason: str, t: float) -> None:
+        self.rejected[reason] = self.rejected.get(reason, 0) + 1
+        self.reject_t = t
+
+    def _boot_time_ok(self, boot_ms: int, t: float) -> bool:
+        """False for a stale (reordered) sample; a large step back is a reboot."""
+        last = self._boot_ms
+        if last is not None and boot_ms <= last:
+            if last - boot_ms <= REBOOT_BACK_MS:
+                self._reject("out_of_order", t)
+                return False
+            self.reboots += 1
+            self.rebooted = True
+            self._fix = self._candidate = None  # a restarted EKF: no reference to jump from
+        self._boot_ms = boot_ms
+        return True
+
     def _on_position(self, msg: mav.MAVLink_global_position_int_message, t: float) -> None:
         if msg.lat == 0 and msg.lon == 0:
             return  # no position yet (ArduPilot sends zeros before the EKF has an origin)
+        if not lat_lon_in_range(msg.lat, msg.lon):
+            self._reject("lat_lon_range", t)
+            return
         if self.frame is None:
             self._pending_fix = (msg, t)  # kept until the origin is known
             return
         x, y = self.frame.local_of_deg_e7(msg.lat, msg.lon)
         vx, vy = ned_velocity_cm_to_enu(msg.vx, msg.vy)
-        self._fix = _Fix(self.clock.sample_time(msg.time_boot_ms, t), x, y, vx, vy,
-                         int(msg.hdg))
+        if math.hypot(x, y) > MAX_RANGE_M:
+            self._reject("far_from_home", t)
+            return
+        if math.hypot(vx, vy) > self.max_speed_mps:
+            self._reject("speed", t)
+            return
+        if not self._boot_time_ok(int(msg.time_boot_ms), t):
+            return
+        fix = _Fix(self.clock.sample_time(msg.time_boot_ms, t), x, y, vx, vy, int(msg.hdg))
+        if self._fix is not None and not self._consistent(self._fix, fix):
+            candidate, self._candidate = self._candidate, fix
+            if not (candidate is not None and self._consistent(candidate, fix)
+                    and fix.t - self._fix.t > self.timeout_s):
+                self._reject("jump", t)
+                return
+            self.rejected["reanchored"] = self.rejected.get("reanchored", 0) + 1
+        self._fix, self._candidate = fix, None
         self.alt_rel_m = msg.relative_alt / 1000.0
+
+    def _consistent(self, a: _Fix, b: _Fix) -> bool:
+        """``b`` is no farther from ``a`` than the faster of the two could fly, plus a margin."""
+        dt = abs(b.t - a.t)
+        reach = max(math.hypot(a.vx, a.vy), math.hypot(b.vx, b.vy)) * dt + JUMP_MARGIN_M
+        return math.hypot(b.x - a.x, b.y - a.y) <= reach
+
+    def implausible(self, t: float) -> bool:
+        """The gates have been refusing fixes while no accepted one is fresh."""
+        return t - self.reject_t <= self.timeout_s and self.position_age(t) > self.timeout_s
 
     def yaw(self, t: float) -> float | None:
         """ENU yaw of the body at ``t`` from a fresh ATTITUDE (rate-extrapolated), else None."""

@@ -4,6 +4,10 @@ pymavlink encodes the messages but has no protocol client (``mavwp`` only stores
 so this small state machine does it: request the list, then each item as
 MISSION_REQUEST_INT in order, then acknowledge. A request that is not answered within
 ``timeout_s`` is re-sent; after ``retries`` silent re-sends the download starts over.
+A MISSION_COUNT that disagrees with the count the autopilot announces in
+MISSION_CURRENT.total (``announced``, set by the caller) is not the autopilot's answer:
+counted in ``count_mismatch`` and ignored, the download waits for the right one (a
+spoofed count of 0 on every request cannot replace the mission by an empty one).
 Time is an argument and the outgoing messages are returned, so it runs unchanged on a
 socket, on the SITL's in-memory link, or in a unit test.
 """
@@ -47,6 +51,8 @@ class MissionDownload:
         self.items: list[mav.MAVLink_mission_item_int_message] | None = None
         self.completed = 0  # downloads finished (the caller rebuilds its path on a change)
         self.restarts = 0
+        self.count_mismatch = 0
+        self.announced: int | None = None  # MISSION_CURRENT.total (home excluded), if known
         self._target: tuple[int, int] = (1, 1)
         self._count: int | None = None
         self._got: list[mav.MAVLink_mission_item_int_message] = []
@@ -75,6 +81,9 @@ class MissionDownload:
             return []
         kind = msg.get_type()
         if kind == "MISSION_COUNT" and self._count is None:
+            if self.announced is not None and expected_total(int(msg.count)) != self.announced:
+                self.count_mismatch += 1
+                return []
             self._count, self._tries = int(msg.count), 0
         elif (kind == "MISSION_ITEM_INT" and self._count is not None
               and msg.seq == len(self._got)):
