@@ -153,7 +153,6 @@ class MavlinkConfig:
     hand_back_s: float = 3.0  # disengaged this long -> DO_SET_MODE AUTO
     course_resend_deg: float = 5.0  # re-send 43002 when the course moves more than this
     course_refresh_s: float = 2.0  # ... or this long after the last send
-    course_lead_s: float = 1.0  # a turn at the rate limit aims this far ahead
     lateral_accel_min_mps2: float = 5.0  # floor of 43002 param3 (0 hardly turns)
     ego_timeout_s: float = 1.0  # no position/velocity this long -> failsafe
     sensor_timeout_s: float = 1.0  # a sensor silent this long -> failsafe
@@ -231,7 +230,6 @@ _MAVLINK: tuple[_Rule, ...] = (
     ("hand_back_s", "hand_back_s", 0.0, 120.0, False),
     ("course_resend_deg", "course_resend_deg", 0.1, 90.0, False),
     ("course_refresh_s", "course_refresh_s", 0.1, 60.0, False),
-    ("course_lead_s", "course_lead_s", 0.0, 10.0, False),
     ("lateral_accel_min_mps2", "lateral_accel_min_mps2", 0.05, 50.0, False),
     ("ego_timeout_s", "ego_timeout_s", 0.05, 10.0, False),
     ("sensor_timeout_s", "sensor_timeout_s", 0.05, 10.0, False),

@@ -64,6 +64,8 @@ from companion.link.commands import (
     SET_MODE,
     AckBook,
     Guard,
+    HeadingLoop,
+    HeadingSteering,
     Target,
     make_steering,
     set_mission_current_message,
@@ -81,6 +83,8 @@ LINK_TIMEOUT_S = 3.0
 MODE_ATTEMPTS = 3  # DO_SET_MODE GUIDED requests per encounter before giving up
 MISSION_RECHECK_S = 30.0  # [PROP] re-download this often in MONITOR: a same-count upload
 GROUND_SPEED_FACTOR = 3.0  # [PROP] plausible ground speed: this × airframe.speed_mps
+PARAM_RETRY_S = 2.0  # a PARAM_REQUEST_READ unanswered this long is re-sent ...
+PARAM_TRIES = 3  # ... this many times in all, then ArduPlane's defaults are assumed
 ACCEPTED_AUTOPILOTS = frozenset({mav.MAV_AUTOPILOT_ARDUPILOTMEGA})
 ACCEPTED_TYPES = frozenset({mav.MAV_TYPE_FIXED_WING})
 
@@ -135,7 +139,11 @@ class CompanionCore:
         self.mode: int | None = None  # confirmed by two agreeing HEARTBEATs
         self.counts = {"engagements": 0, "hand_backs": 0, "failsafe_hand_backs": 0,
                        "overridden": 0, "dropped_messages": 0, "engage_give_ups": 0,
-                       "guided_by_heartbeat": 0, "relocks": 0, "link_returns": 0}
+                       "guided_by_heartbeat": 0, "relocks": 0, "link_returns": 0,
+                       "param_defaults": 0}
+        self.autopilot_params: dict[str, float] = {}  # GUIDED_P, ROLL_LIMIT_DEG / LIM_ROLL_CD
+        self._param_tries = 0
+        self._param_t = -math.inf
         self.ignored: dict[str, int] = {}
         self._hb_mode: int | None = None  # the latest HEARTBEAT's mode (not yet believed)
         self._mode_confirm_t = -math.inf  # when self.mode was last confirmed
@@ -180,6 +188,8 @@ class CompanionCore:
         if kind == "COMMAND_ACK":
             self._on_ack(msg, t)
             return []
+        if kind == "PARAM_VALUE":
+            self._on_param(msg)
         if kind == "MISSION_ACK" and self._is_upload_ack(msg):
             self._mission_stale_flag = True  # someone else uploaded a mission
         self.ego.on_message(msg, t)
@@ -191,6 +201,40 @@ class CompanionCore:
 
     def on_frame(self, frame: SensorFrameBatch, t: float) -> None:
         self.inbox.put_frame(frame, t)
+
+    def _missing_params(self) -> list[str]:
+        p = self.autopilot_params
+        missing = [] if "GUIDED_P" in p else ["GUIDED_P"]
+        if "ROLL_LIMIT_DEG" not in p and "LIM_ROLL_CD" not in p:
+            missing += ["ROLL_LIMIT_DEG", "LIM_ROLL_CD"]  # the second: firmware before 4.5
+        return missing
+
+    def _param_requests(self, t: float) -> list[mav.MAVLink_message]:
+        """PARAM_REQUEST_READ of the heading loop's parameters, retried, then defaults."""
+        assert self.target is not None
+        missing = self._missing_params()
+        if not missing or self._param_tries > PARAM_TRIES or t - self._param_t < PARAM_RETRY_S:
+            return []
+        self._param_t = t
+        self._param_tries += 1
+        if self._param_tries > PARAM_TRIES:
+            self.counts["param_defaults"] += 1  # ArduPlane's defaults stand (HeadingLoop)
+            return []
+        return [mav.MAVLink_param_request_read_message(*self.target, name.encode(), -1)
+                for name in missing]
+
+    def _on_param(self, msg: mav.MAVLink_message) -> None:
+        name = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode()
+        name, value = name.rstrip("\x00"), float(msg.param_value)
+        if name not in ("GUIDED_P", "ROLL_LIMIT_DEG", "LIM_ROLL_CD") or not (
+                math.isfinite(value) and value > 0.0):
+            return
+        self.autopilot_params[name] = value
+        p = self.autopilot_params
+        roll_deg = p.get("ROLL_LIMIT_DEG", p.get("LIM_ROLL_CD", 4500.0) / 100.0)
+        loop = HeadingLoop(p.get("GUIDED_P", HeadingLoop.guided_p), math.radians(roll_deg))
+        if isinstance(self.steering, HeadingSteering):
+            self.steering.loop = loop
 
     def _ignore(self, reason: str) -> None:
         self.ignored[reason] = self.ignored.get(reason, 0) + 1
@@ -321,6 +365,7 @@ class CompanionCore:
                 out.append(mav.MAVLink_command_long_message(
                     *self.target, mav.MAV_CMD_SET_MESSAGE_INTERVAL, 0, msgid, interval_us,
                     0, 0, 0, 0, 0))
+        out += self._param_requests(t)
         if self.ego.frame is None and t - self._home_request_t >= HOME_REQUEST_PERIOD_S:
             self._home_request_t = t
             out.append(self._request_home())
@@ -534,6 +579,7 @@ class CompanionCore:
             "phase": self.phase.value,
             "autopilot": self.target,
             "autopilot_mode": self.mode,
+            "autopilot_params": dict(self.autopilot_params),
             "failsafe": list(self._reasons),
             "ego_age_s": self.ego.position_age(t),
             "ego_rejected": dict(self.ego.rejected),

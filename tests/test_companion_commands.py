@@ -84,7 +84,7 @@ def test_heading_resent_only_on_change_or_refresh():
     course0 = math.pi / 2  # north
     sent = []
     for i, c in enumerate([0.0, 2.0, 4.0, 6.0, 6.5, 7.0]):  # degrees of turn
-        sp = guard.setpoint(_g(course0 - math.radians(c), -0.05, 0.0), _ego(heading=course0))
+        sp = guard.setpoint(_g(course0 - math.radians(c), 0.0, 0.0), _ego(heading=course0))
         sent.append(bool(st_.step(TARGET, sp, 0.1 * i)))
     assert sent == [True, False, False, True, False, False]
     sp = guard.setpoint(_g(course0 - math.radians(7.0), -0.05, 0.0), _ego(heading=course0))
@@ -104,13 +104,14 @@ def test_lateral_accel_floor_and_turn():
     assert math.isclose(m.param3, 15.0 * OMEGA)
 
 
-def test_at_the_rate_limit_the_course_aims_ahead():
+def test_the_sent_course_leads_by_the_given_error_within_a_quarter_turn():
     sp = Guard(CFG).setpoint(_g(0.0 + OMEGA * 0.1, OMEGA, 0.0), _ego(heading=0.0))
-    assert math.isclose(aim_course(sp, OMEGA, 1.0), OMEGA * 1.0)
-    slow = Guard(CFG).setpoint(_g(0.01, 0.1, 0.0), _ego(heading=0.0))
-    assert aim_course(slow, OMEGA, 1.0) == 0.01  # not at the limit: the guidance's own
+    assert math.isclose(aim_course(sp, 0.5), 0.5)
+    assert aim_course(sp, 0.0) == sp.course  # no lead: the guidance's own
     far = Guard(CFG).setpoint(_g(-OMEGA * 0.1, -OMEGA, 0.0), _ego(heading=0.0))
-    assert math.isclose(aim_course(far, OMEGA, 100.0), -math.pi / 2)  # at most a quarter turn
+    assert math.isclose(aim_course(far, 100.0), -math.pi / 2)  # at most a quarter turn
+    beyond = Guard(CFG).setpoint(_g(0.8, OMEGA, 0.0), _ego(heading=0.0))
+    assert aim_course(beyond, 0.5) == 0.8  # never short of the guidance's course
 
 
 def test_ack_book_counts_refusals_and_timeouts():

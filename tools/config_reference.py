@@ -64,7 +64,6 @@ DESCRIPTIONS: dict[str, str] = {
     "hand_back_s": "disengaged for this long before AUTO is restored",
     "course_resend_deg": "43002 is re-sent when the course changes by more than this",
     "course_refresh_s": "... or at least this often",
-    "course_lead_s": "at the turn limit, the sent course leads by this much full-rate turn",
     "lateral_accel_min_mps2": "floor of 43002's lateral-acceleration limit (param3)",
     "ego_timeout_s": "ego state older than this: do not engage, hand back if engaged",
     "sensor_timeout_s": "a sensor silent for this long is stale (same failsafe)",

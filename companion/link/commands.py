@@ -14,9 +14,13 @@ choices here follow from it:
   V·|ψ̇| (at least ``lateral_accel_min_mps2``: 0 is clamped to 0.05 m/s² and hardly
   turns), at most g·tan(max_roll). Plane resets the heading PID's integrator on every
   43002, so it is re-sent only when the course moves by more than ``course_resend_deg``
-  or ``course_refresh_s`` after the last one. The guidance's course is one step ahead
-  of the heading (it is rate-limited); at the rate limit that lead is tiny, so the sent
-  course then aims ``course_lead_s`` of full-rate turn ahead instead.
+  or ``course_refresh_s`` after the last one. ArduPlane's 43002 loop commands bank =
+  GUIDED_P · course error, clipped to atan(param3/g) and ROLL_LIMIT_DEG
+  (``ModeGuided::update``). The guidance's own course is one step ahead of the heading,
+  far too little error for that loop, so the sent course leads the heading by the error
+  whose bank is the coordinated-turn roll of the commanded rate, plus the re-send
+  threshold (``HeadingLoop.lead``, docs/companion.md "Steering"); param3 = V·|ψ̇| then
+  clips the bank to exactly that roll.
 - ``steering: attitude``: SET_ATTITUDE_TARGET with ``type_mask`` 198 (roll from ``q``
   only; pitch and throttle stay with TECS), the coordinated-turn roll, streamed every
   step (Plane drops it 3 s after the last one, which makes it self-expiring).
@@ -115,14 +119,39 @@ class Guard:
                         held=True)
 
 
-def aim_course(sp: Setpoint, omega_max: float, lead_s: float) -> float:
-    """The course to send: the guidance's, or ``lead_s`` of full-rate turn ahead at the limit.
+@dataclass(frozen=True)
+class HeadingLoop:
+    """ArduPlane's 43002 heading loop as the companion models it (docs/companion.md).
 
-    At most a quarter turn ahead, so the autopilot never takes the long way round.
+    ``guided_p`` is GUIDED_P in centidegrees of bank per radian of course error (AC_PID
+    ``guidedHeading{5000, 0, 0, ...}`` in ArduPlane/Parameters.h; GUIDED_I and _D default
+    0); ``roll_limit`` ROLL_LIMIT_DEG (LIM_ROLL_CD on older firmware) in radians.
     """
-    if sp.held or abs(sp.turn_rate) < omega_max * (1.0 - 1e-9):
+
+    guided_p: float = 5000.0
+    roll_limit: float = math.radians(45.0)
+
+    def bank(self, turn_rate: float, speed: float, max_roll: float) -> float:
+        """Coordinated-turn roll φ = atan(|ω|·V/g) of a turn rate, within both roll limits."""
+        return min(math.atan(abs(turn_rate) * speed / G), max_roll, self.roll_limit)
+
+    def lead(self, turn_rate: float, speed: float, max_roll: float, margin: float) -> float:
+        """Course error (rad) whose GUIDED_P bank is that roll, plus ``margin`` (rad)."""
+        if turn_rate == 0.0:
+            return 0.0
+        bank_cdeg = math.degrees(self.bank(turn_rate, speed, max_roll)) * 100.0
+        return bank_cdeg / max(self.guided_p, 1e-6) + margin
+
+
+def aim_course(sp: Setpoint, lead: float) -> float:
+    """The course to send: ``lead`` ahead of the heading in the turn's direction.
+
+    Never short of the guidance's own course, and at most a quarter turn ahead, so the
+    autopilot never takes the long way round. A held setpoint sends its course.
+    """
+    if sp.held or lead <= 0.0:
         return sp.course
-    lead = min(omega_max * lead_s, 0.5 * math.pi)
+    lead = min(lead, 0.5 * math.pi)
     ahead = sp.heading + math.copysign(lead, sp.turn_rate)
     # never aim short of the guidance's own (limited) course
     if abs(float(wrap_angle(ahead - sp.heading))) < abs(float(wrap_angle(sp.course - sp.heading))):
@@ -142,6 +171,7 @@ class HeadingSteering:
     """GUIDED_CHANGE_HEADING, re-sent on a course change or at the slow refresh."""
 
     cfg: Config
+    loop: HeadingLoop = field(default_factory=HeadingLoop)
     sent: int = 0
     _last_deg: float | None = None
     _last_t: float = -math.inf
@@ -151,7 +181,9 @@ class HeadingSteering:
 
     def step(self, target: Target, sp: Setpoint, t: float) -> list[mav.MAVLink_message]:
         mc, af = self.cfg.mavlink, self.cfg.airframe
-        deg = enu_rad_to_ned_deg(aim_course(sp, af.max_yaw_rate_rad_s, mc.course_lead_s))
+        lead = self.loop.lead(sp.turn_rate, sp.speed, af.max_roll_rad,
+                              math.radians(mc.course_resend_deg))
+        deg = enu_rad_to_ned_deg(aim_course(sp, lead))
         if self._last_deg is not None and t - self._last_t < mc.course_refresh_s:
             change = abs((deg - self._last_deg + 180.0) % 360.0 - 180.0)
             if change <= mc.course_resend_deg:
