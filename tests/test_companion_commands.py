@@ -87,7 +87,7 @@ def test_heading_resent_only_on_change_or_refresh():
         sp = guard.setpoint(_g(course0 - math.radians(c), 0.0, 0.0), _ego(heading=course0))
         sent.append(bool(st_.step(TARGET, sp, 0.1 * i)))
     assert sent == [True, False, False, True, False, False]
-    sp = guard.setpoint(_g(course0 - math.radians(7.0), -0.05, 0.0), _ego(heading=course0))
+    sp = guard.setpoint(_g(course0 - math.radians(7.0), 0.0, 0.0), _ego(heading=course0))
     (m,) = st_.step(TARGET, sp, 2.4)  # refresh after course_refresh_s
     assert m.command == mav.MAV_CMD_GUIDED_CHANGE_HEADING and m.param1 == 0
     assert math.isclose(m.param2, 7.0, abs_tol=1e-6)
