@@ -31,6 +31,7 @@ FUSION_MODES: tuple[str, ...] = ("weighted", "sequential")
 HEAD_ON_SIDES: tuple[str, ...] = ("right", "left")
 SWIRL_SIDES: tuple[str, ...] = ("cpa", "goal")  # docs/avoidance.md "Swirl side"
 STEERING_MODES: tuple[str, ...] = ("heading", "attitude")  # docs/companion.md "Steering"
+AUTOPILOT_KINDS: tuple[str, ...] = ("ardupilotmega", "any")  # HEARTBEAT.autopilot accepted
 
 
 @dataclass(frozen=True)
@@ -147,6 +148,7 @@ class MavlinkConfig:
     source_component: int = 191
     autopilot_sysid: int = 1  # the HEARTBEAT locked on as the autopilot (docs/companion.md)
     autopilot_compid: int = 1  # 0 = any component of autopilot_sysid
+    autopilot: str = "ardupilotmega"  # or "any": any HEARTBEAT.autopilot but INVALID
     guidance_rate_hz: float = 10.0
     # The companion app's steering and hand-back (docs/companion.md).
     steering: str = "heading"  # GUIDED_CHANGE_HEADING (43002) or SET_ATTITUDE_TARGET roll
@@ -379,6 +381,7 @@ def parse_config(doc: object) -> Config:
     mavlink = _section("mavlink", top.get("mavlink"), _MAVLINK, {
         "endpoint": _string, "flavour": _choice_parser(AUTOPILOT_FLAVOURS),
         "steering": _choice_parser(STEERING_MODES),
+        "autopilot": _choice_parser(AUTOPILOT_KINDS),
     }, MavlinkConfig)
     return Config(airframe=airframe, sensors=sensors, fusion=fusion, avoidance=avoidance,
                   mavlink=mavlink)
@@ -419,5 +422,6 @@ def dump_config(cfg: Config) -> dict[str, Any]:
         "avoidance": {**section(cfg.avoidance, _AVOID), "head_on_side": cfg.avoidance.head_on_side,
                       "swirl_side": cfg.avoidance.swirl_side},
         "mavlink": {**section(cfg.mavlink, _MAVLINK), "endpoint": cfg.mavlink.endpoint,
-                    "flavour": cfg.mavlink.flavour, "steering": cfg.mavlink.steering},
+                    "flavour": cfg.mavlink.flavour, "steering": cfg.mavlink.steering,
+                    "autopilot": cfg.mavlink.autopilot},
     }

@@ -85,7 +85,6 @@ MISSION_RECHECK_S = 30.0  # [PROP] re-download this often in MONITOR: a same-cou
 GROUND_SPEED_FACTOR = 3.0  # [PROP] plausible ground speed: this × airframe.speed_mps
 PARAM_RETRY_S = 2.0  # a PARAM_REQUEST_READ unanswered this long is re-sent ...
 PARAM_TRIES = 3  # ... this many times in all, then ArduPlane's defaults are assumed
-ACCEPTED_AUTOPILOTS = frozenset({mav.MAV_AUTOPILOT_ARDUPILOTMEGA})
 ACCEPTED_TYPES = frozenset({mav.MAV_TYPE_FIXED_WING})
 
 
@@ -246,7 +245,9 @@ class CompanionCore:
             return "sysid"
         if mc.autopilot_compid and src[1] != mc.autopilot_compid:
             return "compid"
-        if msg.autopilot not in ACCEPTED_AUTOPILOTS:
+        if msg.autopilot == mav.MAV_AUTOPILOT_INVALID or (
+                mc.autopilot == "ardupilotmega"
+                and msg.autopilot != mav.MAV_AUTOPILOT_ARDUPILOTMEGA):
             return "autopilot"
         if msg.type not in ACCEPTED_TYPES:
             return "type"

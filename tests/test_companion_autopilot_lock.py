@@ -40,6 +40,16 @@ def test_everything_else_is_ignored_and_counted_per_reason():
     assert ignored == {"sysid": 1, "compid": 2, "type": 1, "autopilot": 1, "source": 1}
 
 
+def test_autopilot_any_accepts_a_generic_autopilot_but_never_invalid():
+    cfg = parse_config({"sensors": [{"id": "front", "kind": "laser", "rate_hz": 50.0}],
+                        "mavlink": {"autopilot": "any"}})
+    core = CompanionCore(cfg)
+    core.on_message(heartbeat(AUTO, autopilot=mav.MAV_AUTOPILOT_INVALID), 0.0)
+    assert core.target is None
+    core.on_message(heartbeat(AUTO, autopilot=mav.MAV_AUTOPILOT_GENERIC), 0.0)
+    assert core.target == AP
+
+
 def test_compid_zero_accepts_any_component_of_the_sysid():
     cfg = parse_config({"sensors": [{"id": "front", "kind": "laser", "rate_hz": 50.0}],
                         "mavlink": {"autopilot_sysid": 3, "autopilot_compid": 0}})

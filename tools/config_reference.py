@@ -105,7 +105,8 @@ SECTION_NOTES: dict[str, str] = {
         "`endpoint` is a pymavlink connection string (default `udpin:127.0.0.1:14560`); "
         "`flavour` ∈ {ardupilot, px4} (px4 is rejected at start: not implemented, "
         "docs/companion.md); `steering` ∈ {heading, attitude} (GUIDED_CHANGE_HEADING 43002, "
-        "or a roll-only SET_ATTITUDE_TARGET stream)."),
+        "or a roll-only SET_ATTITUDE_TARGET stream); `autopilot` ∈ {ardupilotmega, any} "
+        "(the HEARTBEAT.autopilot locked on; any = any but INVALID, docs/companion.md)."),
 }
 
 
