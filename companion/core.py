@@ -147,7 +147,7 @@ class CompanionCore:
         self._hb_mode: int | None = None  # the latest HEARTBEAT's mode (not yet believed)
         self._mode_confirm_t = -math.inf  # when self.mode was last confirmed
         self._mode_set_t = -math.inf
-        self._request_t = -math.inf  # our last DO_SET_MODE
+        self._phase_t = -math.inf  # our first DO_SET_MODE of this ENGAGING / HANDING_BACK
         self._attempts = 0
         self._retry_t = -math.inf
         self._calm_since: float | None = None
@@ -444,7 +444,7 @@ class CompanionCore:
         if self.phase is Phase.MONITOR:
             if (threat and healthy and self.mode == AUTO and t >= self._retry_t
                     and self._declined is None):
-                self.phase, self._attempts = Phase.ENGAGING, 0
+                self.phase, self._attempts, self._phase_t = Phase.ENGAGING, 0, t
                 self.counts["engagements"] += 1
                 return self._request(GUIDED, t)
             return []
@@ -477,11 +477,11 @@ class CompanionCore:
                 and self._mode_confirm_t > since)
 
     def _engaging(self, t: float, wanted: bool) -> list[mav.MAVLink_message]:
-        if self._confirmed_since(GUIDED, self._request_t):
+        if self._confirmed_since(GUIDED, self._phase_t):
             self.counts["guided_by_heartbeat"] += 1  # the ACK was lost (or spoofed away)
             self._engaged(t)
             return []
-        if self._pilot_mode(self._request_t):
+        if self._pilot_mode(self._phase_t):
             self.counts["overridden"] += 1
             self._decline(t)
             return []
@@ -502,7 +502,7 @@ class CompanionCore:
         return self._request(GUIDED, t)
 
     def _handing_back(self, t: float) -> list[mav.MAVLink_message]:
-        if self._confirmed_since(AUTO, self._request_t) or self._pilot_mode(self._request_t):
+        if self._confirmed_since(AUTO, self._phase_t) or self._pilot_mode(self._phase_t):
             self.phase = Phase.MONITOR
             self.acks.overdue(SET_MODE, t, -math.inf)  # stop waiting
             return []
@@ -542,14 +542,13 @@ class CompanionCore:
         assert self.target is not None
         if mode == GUIDED:
             self._attempts += 1
-        self._request_t = t
         self._retry_t = t + self.cfg.mavlink.ack_timeout_s
         self.acks.expect(SET_MODE, t)
         return [set_mode_message(self.target, mode)]
 
     def _hand_back(self, t: float, count: bool = True) -> list[mav.MAVLink_message]:
         assert self.target is not None
-        self.phase = Phase.HANDING_BACK
+        self.phase, self._phase_t = Phase.HANDING_BACK, t
         if count:
             self.counts["hand_backs"] += 1
         out: list[mav.MAVLink_message] = []

@@ -71,6 +71,7 @@ def test_an_implausible_speed_is_rejected():
 def test_time_boot_ms_backwards_is_a_reboot_and_a_small_step_back_is_dropped():
     ego = _tracker()
     ego.on_message(_gpi(60_000, LAT0, LON0), 0.0)
+    ego.on_message(_gpi(60_000, LAT0, LON0), 0.05)  # the same fix time again: kept
     ego.on_message(_gpi(59_950, LAT0, LON0), 0.1)  # reordered by 50 ms: stale
     assert ego.rejected == {"out_of_order": 1} and ego.reboots == 0
     ego.on_message(_gpi(200, LAT0, LON0), 0.2)  # the clock restarted

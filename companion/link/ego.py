@@ -203,9 +203,13 @@ class EgoTracker:
         self.reject_t = t
 
     def _boot_time_ok(self, boot_ms: int, t: float) -> bool:
-        """False for a stale (reordered) sample; a large step back is a reboot."""
+        """False for a stale (reordered) sample; a large step back is a reboot.
+
+        An equal time is accepted: older Plane stamped GLOBAL_POSITION_INT with the GPS
+        fix time (``gps.last_fix_time_ms()``), which repeats between fixes.
+        """
         last = self._boot_ms
-        if last is not None and boot_ms <= last:
+        if last is not None and boot_ms < last:
             if last - boot_ms <= REBOOT_BACK_MS:
                 self._reject("out_of_order", t)
                 return False
