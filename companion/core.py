@@ -41,7 +41,7 @@ never engage, and hand back to AUTO if engaged. Reasons are listed in ``health()
 
 The companion's HEARTBEAT (MAV_TYPE_ONBOARD_CONTROLLER, MAV_AUTOPILOT_INVALID, 1 Hz)
 comes from here, not from a timer thread, so its ``system_status`` tells the truth about
-the companion's health (mavlink.md §3).
+the companion's health (docs/companion.md "What is sent").
 """
 
 from __future__ import annotations
@@ -160,6 +160,7 @@ class CompanionCore:
         self._mission_done = 0
         self._mission_stale_flag = False
         self._mission_t = -math.inf
+        self._mission_id: int | None = None  # MISSION_CURRENT.mission_id at the last download
         self._path_items: list[tuple[object, ...]] = []
         self._reasons: list[str] = ["no autopilot heartbeat"]
 
@@ -372,7 +373,7 @@ class CompanionCore:
             out.append(self._request_home())
         if not self.mission.active and self._mission_stale(t):
             self._mission_stale_flag = False
-            self._mission_t = t
+            self._mission_t, self._mission_id = t, self.ego.mission_id
             out += self.mission.start(self.target, t)
         out += self.mission.poll(t)
         return out
@@ -389,11 +390,13 @@ class CompanionCore:
         No mission held; an announced item count that differs (MISSION_CURRENT.total
         counts the mission *without* home: ArduPilot's ``GCS_MAVLINK::send_mission_current``
         sends ``num_commands() - 1``, while the download's MISSION_COUNT includes home);
-        an upload announced by the autopilot's MISSION_ACK to another node, or a reboot;
+        another mission id (MISSION_CURRENT.mission_id, newer definitions); an upload
+        announced by the autopilot's MISSION_ACK to another node, or a reboot;
         or, in MONITOR, ``MISSION_RECHECK_S`` since the last download (an upload that
         keeps the count is announced by nothing the companion is sure to see).
         """
-        if self.mission.items is None or self._mission_stale_flag:
+        if (self.mission.items is None or self._mission_stale_flag
+                or self.ego.mission_id != self._mission_id):
             return True
         total = self.ego.mission_total
         if total is not None and total != expected_total(len(self.mission.items)):

@@ -96,6 +96,26 @@ def test_a_mission_ack_from_the_autopilot_to_another_uploader_triggers_a_downloa
     assert abs(float(core.path.points[0][0]) - 100.0) < 1.0
 
 
+def test_a_new_mission_id_in_mission_current_triggers_a_download():
+    """Newer MAVLink definitions carry the stored mission's opaque id in MISSION_CURRENT."""
+    ap = ArduPilotLike(items((300.0, 600.0, 900.0)))
+    real = ap.telemetry
+
+    def telemetry(t):
+        out = real(t)
+        for m in out:
+            if m.get_type() == "MISSION_CURRENT":
+                m.mission_id = 11 if t < 5.0 else 12  # not in this pymavlink: set by hand
+        return out
+
+    ap.telemetry = telemetry
+    core = CompanionCore(CFG)
+    fly(ap, core, 0.0, 4.9)
+    assert ap.request_lists == 1
+    fly(ap, core, 4.9, 7.0)
+    assert ap.request_lists == 2
+
+
 def test_a_spoofed_count_of_zero_on_every_request_is_not_a_permanent_failsafe():
     """Each request is answered first by a spoofed MISSION_COUNT 0 from the autopilot's id."""
     ap = ArduPilotLike(items((300.0, 600.0, 900.0)))

@@ -1,7 +1,7 @@
 """Guidance -> MAVLink for ArduPlane: mode changes, steering setpoints, and their guard.
 
-What ArduPlane does with each input is in shared/research/mavlink.md §1.2-1.5; the
-choices here follow from it:
+What ArduPlane does with each input is in docs/companion.md ("Fields read", "Steering");
+the choices here follow from it:
 
 - Engage: ``MAV_CMD_DO_SET_MODE`` (COMMAND_LONG, param1 = CUSTOM_MODE_ENABLED, param2 =
   15 GUIDED). Hand back: the same with 10 AUTO, which flies from where the aircraft is to
