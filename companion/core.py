@@ -33,7 +33,9 @@ the core stops steering and goes back to ``MONITOR``, and that encounter is decl
 re-engagement until the guidance has had no repulsive field for ``hand_back_s``.
 
 ``HANDING_BACK`` re-sends AUTO every ``ack_timeout_s`` until it is ACCEPTED or the
-HEARTBEATs confirm AUTO (or a pilot's mode) after the request -> ``MONITOR``.
+HEARTBEATs confirm AUTO (or a pilot's mode) after the request -> ``MONITOR``. A COMMAND_ACK
+does not say which mode it accepted: GUIDED confirmed within ``HANDBACK_VERIFY_S`` of an
+accepted hand-back means the AUTO did not happen, and it is sent again.
 
 Failsafes: no ego state for more than ``ego_timeout_s`` (no origin, no fresh plausible
 GLOBAL_POSITION_INT), or a configured sensor silent for more than ``sensor_timeout_s``:
@@ -80,6 +82,7 @@ HEARTBEAT_PERIOD_S = 1.0
 HOME_REQUEST_PERIOD_S = 2.0
 MODE_GRACE_S = 0.5  # a HEARTBEAT this soon after our accepted mode change may predate it
 LINK_TIMEOUT_S = 3.0
+HANDBACK_VERIFY_S = 5.0  # GUIDED confirmed this soon after an accepted AUTO: AUTO again
 MODE_ATTEMPTS = 3  # DO_SET_MODE GUIDED requests per encounter before giving up
 MISSION_RECHECK_S = 30.0  # [PROP] re-download this often in MONITOR: a same-count upload
 GROUND_SPEED_FACTOR = 3.0  # [PROP] plausible ground speed: this × airframe.speed_mps
@@ -139,6 +142,7 @@ class CompanionCore:
         self.counts = {"engagements": 0, "hand_backs": 0, "failsafe_hand_backs": 0,
                        "overridden": 0, "dropped_messages": 0, "engage_give_ups": 0,
                        "guided_by_heartbeat": 0, "relocks": 0, "link_returns": 0,
+                       "hand_back_repeats": 0,
                        "param_defaults": 0}
         self.autopilot_params: dict[str, float] = {}  # GUIDED_P, ROLL_LIMIT_DEG / LIM_ROLL_CD
         self._param_tries = 0
@@ -148,6 +152,7 @@ class CompanionCore:
         self._mode_confirm_t = -math.inf  # when self.mode was last confirmed
         self._mode_set_t = -math.inf
         self._phase_t = -math.inf  # our first DO_SET_MODE of this ENGAGING / HANDING_BACK
+        self._verify_until = -math.inf  # after an accepted hand-back: GUIDED here is not ours
         self._attempts = 0
         self._retry_t = -math.inf
         self._calm_since: float | None = None
@@ -293,7 +298,7 @@ class CompanionCore:
             if self.phase is Phase.ENGAGING:
                 self._engaged(t)
             else:
-                self.phase = Phase.MONITOR
+                self.phase, self._verify_until = Phase.MONITOR, t + HANDBACK_VERIFY_S
             self.mode, self._mode_set_t = (GUIDED if self.phase is Phase.ENGAGED else AUTO), t
         elif result != mav.MAV_RESULT_IN_PROGRESS:
             self._retry_t = t + self.cfg.mavlink.ack_timeout_s
@@ -445,6 +450,9 @@ class CompanionCore:
         threat = self.guidance is not None and bool(self.guidance.engaged[0])
         self._update_declined(t, threat)
         if self.phase is Phase.MONITOR:
+            if t < self._verify_until and self._confirmed_since(GUIDED, self._mode_set_t):
+                self.counts["hand_back_repeats"] += 1  # the ACK was not for our AUTO
+                return self._hand_back(t, count=False)
             if (threat and healthy and self.mode == AUTO and t >= self._retry_t
                     and self._declined is None):
                 self.phase, self._attempts, self._phase_t = Phase.ENGAGING, 0, t
@@ -488,10 +496,12 @@ class CompanionCore:
             self.counts["overridden"] += 1
             self._decline(t)
             return []
-        if not wanted:
-            return self._hand_back(t, count=False)
         timeout = self.cfg.mavlink.ack_timeout_s
         overdue = self.acks.overdue(SET_MODE, t, timeout)
+        if not wanted:
+            if self.acks.waiting(SET_MODE):
+                return []  # the GUIDED answer first: it must not pass for AUTO's ACK
+            return self._hand_back(t, count=False)
         refused = not self.acks.waiting(SET_MODE) and t >= self._retry_t
         if not (overdue or refused):
             return []
@@ -507,7 +517,7 @@ class CompanionCore:
     def _handing_back(self, t: float) -> list[mav.MAVLink_message]:
         if self._confirmed_since(AUTO, self._phase_t) or self._pilot_mode(self._phase_t):
             self.phase = Phase.MONITOR
-            self.acks.overdue(SET_MODE, t, -math.inf)  # stop waiting
+            self.acks.forget(SET_MODE)
             return []
         timeout = self.cfg.mavlink.ack_timeout_s
         if self.acks.overdue(SET_MODE, t, timeout) or (

@@ -119,3 +119,25 @@ def test_guided_seen_long_after_our_request_is_the_pilots(monkeypatch):
     ap.mode = GUIDED  # a GCS "fly to here" without any request from the companion
     fly(ap, core, t, t + 5.0)
     assert core.phase.value == "monitor" and ap.set_modes == []
+
+
+def test_an_accepted_hand_back_that_did_not_happen_is_sent_again(monkeypatch):
+    """COMMAND_ACK names the command, not the mode: an ACCEPTED may not be our AUTO's."""
+    threat, ap, core, t = _engaged(monkeypatch)
+    t = fly(ap, core, t, t + 2.0)
+    assert core.phase.value == "engaged"
+    real, skipped = ap._set_mode, []
+
+    def lossy(mode):
+        replies = real(mode)
+        if mode == AUTO and not skipped:  # acknowledged, but the autopilot stays in GUIDED
+            skipped.append(1)
+            ap.mode = GUIDED
+        return replies
+
+    ap._set_mode = lossy
+    threat.on = False
+    t = fly(ap, core, t, t + 10.0)
+    assert skipped and ap.mode == AUTO and core.phase.value == "monitor"
+    assert core.counts["hand_back_repeats"] == 1
+

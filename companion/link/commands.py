@@ -231,6 +231,10 @@ class AckBook:
     def expect(self, command: int, t: float) -> None:
         self._waiting[command] = t
 
+    def forget(self, command: int) -> None:
+        """Stop waiting for ``command``'s ACK (the outcome is known otherwise)."""
+        self._waiting.pop(command, None)
+
     def waiting(self, command: int) -> bool:
         return command in self._waiting
 
