@@ -146,7 +146,7 @@ class MavlinkConfig:
     flavour: str = "ardupilot"
     source_system: int = 1
     source_component: int = 191
-    autopilot_sysid: int = 1  # the HEARTBEAT locked on as the autopilot (docs/companion.md)
+    autopilot_sysid: int | None = None  # the autopilot's sysid; None: source_system
     autopilot_compid: int = 1  # 0 = any component of autopilot_sysid
     autopilot: str = "ardupilotmega"  # or "any": any HEARTBEAT.autopilot but INVALID
     guidance_rate_hz: float = 10.0

@@ -247,7 +247,7 @@ class CompanionCore:
     def _not_the_autopilot(self, msg: mav.MAVLink_message, src: Target) -> str | None:
         """Why a HEARTBEAT is not the configured autopilot's, or None if it is."""
         mc = self.cfg.mavlink
-        if src[0] != mc.autopilot_sysid:
+        if src[0] != (mc.source_system if mc.autopilot_sysid is None else mc.autopilot_sysid):
             return "sysid"
         if mc.autopilot_compid and src[1] != mc.autopilot_compid:
             return "compid"

@@ -8,6 +8,8 @@ out-of-range HOME_POSITION logged a traceback per message.
 from __future__ import annotations
 
 import numpy as np
+from hypothesis import given
+from hypothesis import strategies as st
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from companion.core import CompanionCore
@@ -116,3 +118,19 @@ def test_a_gate_that_keeps_rejecting_is_the_ego_implausible_failsafe():
     ap.position = lambda t: (900_000_000, 2_140_000_000)
     t = fly(ap, core, t, t + 2.0)
     assert "ego implausible" in core.health(t)["failsafe"]
+
+
+@given(st.lists(st.tuples(st.integers(-2**31, 2**31 - 1), st.integers(-2**31, 2**31 - 1),
+                          st.integers(-2**15, 2**15 - 1), st.integers(-2**15, 2**15 - 1),
+                          st.integers(0, 2**32 - 1)), max_size=30))
+def test_no_message_raises_and_the_ego_is_always_sane(fixes):
+    """Whatever GLOBAL_POSITION_INT arrives, the ego is None or finite, near home, in bounds."""
+    ego = _tracker()
+    for i, (lat, lon, vn, ve, ms) in enumerate(fixes):
+        t = 0.1 * i
+        ego.on_message(_gpi(ms, lat, lon, vn, ve), t)
+        e = ego.ego(t)
+        if e is not None:
+            assert np.isfinite(e.pos).all() and np.isfinite(e.heading).all()
+            assert float(e.speed[0]) <= 36.0
+            assert np.hypot(*e.pos[0]) <= 100_000.0 + 36.0 * 1.0

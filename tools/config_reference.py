@@ -58,7 +58,7 @@ DESCRIPTIONS: dict[str, str] = {
     # mavlink
     "source_system": "MAVLink system id (the autopilot's)",
     "source_component": "MAVLink component id (191 = onboard computer)",
-    "autopilot_sysid": "the autopilot's MAVLink system id (its HEARTBEAT is locked on)",
+    "autopilot_sysid": "the autopilot's MAVLink system id; default: source_system",
     "autopilot_compid": "the autopilot's component id; 0 = any component of that sysid",
     "guidance_rate_hz": "rate of the fusion + guidance step and of roll setpoints",
     "hand_back_s": "disengaged for this long before AUTO is restored",
