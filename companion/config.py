@@ -31,6 +31,7 @@ FUSION_MODES: tuple[str, ...] = ("weighted", "sequential")
 HEAD_ON_SIDES: tuple[str, ...] = ("right", "left")
 SWIRL_SIDES: tuple[str, ...] = ("cpa", "goal")  # docs/avoidance.md "Swirl side"
 STEERING_MODES: tuple[str, ...] = ("heading", "attitude")  # docs/companion.md "Steering"
+AUTOPILOT_KINDS: tuple[str, ...] = ("ardupilotmega", "any")  # HEARTBEAT.autopilot accepted
 
 
 @dataclass(frozen=True)
@@ -171,13 +172,15 @@ class MavlinkConfig:
     flavour: str = "ardupilot"
     source_system: int = 1
     source_component: int = 191
+    autopilot_sysid: int | None = None  # the autopilot's sysid; None: source_system
+    autopilot_compid: int = 1  # 0 = any component of autopilot_sysid
+    autopilot: str = "ardupilotmega"  # or "any": any HEARTBEAT.autopilot but INVALID
     guidance_rate_hz: float = 10.0
     # The companion app's steering and hand-back (docs/companion.md).
     steering: str = "heading"  # GUIDED_CHANGE_HEADING (43002) or SET_ATTITUDE_TARGET roll
     hand_back_s: float = 3.0  # disengaged this long -> DO_SET_MODE AUTO
     course_resend_deg: float = 5.0  # re-send 43002 when the course moves more than this
     course_refresh_s: float = 2.0  # ... or this long after the last send
-    course_lead_s: float = 1.0  # a turn at the rate limit aims this far ahead
     lateral_accel_min_mps2: float = 5.0  # floor of 43002 param3 (0 hardly turns)
     ego_timeout_s: float = 1.0  # no position/velocity this long -> failsafe
     sensor_timeout_s: float = 1.0  # a sensor silent this long -> failsafe
@@ -249,11 +252,12 @@ _AVOID: tuple[_Rule, ...] = (
 _MAVLINK: tuple[_Rule, ...] = (
     ("source_system", "source_system", 1, 255, False),
     ("source_component", "source_component", 1, 255, False),
+    ("autopilot_sysid", "autopilot_sysid", 1, 255, False),
+    ("autopilot_compid", "autopilot_compid", 0, 255, False),
     ("guidance_rate_hz", "guidance_rate_hz", 0.5, 100.0, False),
     ("hand_back_s", "hand_back_s", 0.0, 120.0, False),
     ("course_resend_deg", "course_resend_deg", 0.1, 90.0, False),
     ("course_refresh_s", "course_refresh_s", 0.1, 60.0, False),
-    ("course_lead_s", "course_lead_s", 0.0, 10.0, False),
     ("lateral_accel_min_mps2", "lateral_accel_min_mps2", 0.05, 50.0, False),
     ("ego_timeout_s", "ego_timeout_s", 0.05, 10.0, False),
     ("sensor_timeout_s", "sensor_timeout_s", 0.05, 10.0, False),
@@ -261,6 +265,7 @@ _MAVLINK: tuple[_Rule, ...] = (
 )
 _INT_FIELDS = {
     "confirm_m", "confirm_n", "max_tracks", "diameter_n", "source_system", "source_component",
+    "autopilot_sysid", "autopilot_compid",
     "baud", "bitrate", "radar_id", "azimuth_sign",
 }
 
@@ -412,6 +417,7 @@ def parse_config(doc: object) -> Config:
     mavlink = _section("mavlink", top.get("mavlink"), _MAVLINK, {
         "endpoint": _string, "flavour": _choice_parser(AUTOPILOT_FLAVOURS),
         "steering": _choice_parser(STEERING_MODES),
+        "autopilot": _choice_parser(AUTOPILOT_KINDS),
     }, MavlinkConfig)
     return Config(airframe=airframe, sensors=sensors, fusion=fusion, avoidance=avoidance,
                   mavlink=mavlink)
@@ -453,5 +459,6 @@ def dump_config(cfg: Config) -> dict[str, Any]:
         "avoidance": {**section(cfg.avoidance, _AVOID), "head_on_side": cfg.avoidance.head_on_side,
                       "swirl_side": cfg.avoidance.swirl_side},
         "mavlink": {**section(cfg.mavlink, _MAVLINK), "endpoint": cfg.mavlink.endpoint,
-                    "flavour": cfg.mavlink.flavour, "steering": cfg.mavlink.steering},
+                    "flavour": cfg.mavlink.flavour, "steering": cfg.mavlink.steering,
+                    "autopilot": cfg.mavlink.autopilot},
     }

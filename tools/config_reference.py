@@ -58,11 +58,12 @@ DESCRIPTIONS: dict[str, str] = {
     # mavlink
     "source_system": "MAVLink system id (the autopilot's)",
     "source_component": "MAVLink component id (191 = onboard computer)",
+    "autopilot_sysid": "the autopilot's MAVLink system id; default: source_system",
+    "autopilot_compid": "the autopilot's component id; 0 = any component of that sysid",
     "guidance_rate_hz": "rate of the fusion + guidance step and of roll setpoints",
     "hand_back_s": "disengaged for this long before AUTO is restored",
     "course_resend_deg": "43002 is re-sent when the course changes by more than this",
     "course_refresh_s": "... or at least this often",
-    "course_lead_s": "at the turn limit, the sent course leads by this much full-rate turn",
     "lateral_accel_min_mps2": "floor of 43002's lateral-acceleration limit (param3)",
     "ego_timeout_s": "ego state older than this: do not engage, hand back if engaged",
     "sensor_timeout_s": "a sensor silent for this long is stale (same failsafe)",
@@ -104,7 +105,8 @@ SECTION_NOTES: dict[str, str] = {
         "`endpoint` is a pymavlink connection string (default `udpin:127.0.0.1:14560`); "
         "`flavour` ∈ {ardupilot, px4} (px4 is rejected at start: not implemented, "
         "docs/companion.md); `steering` ∈ {heading, attitude} (GUIDED_CHANGE_HEADING 43002, "
-        "or a roll-only SET_ATTITUDE_TARGET stream)."),
+        "or a roll-only SET_ATTITUDE_TARGET stream); `autopilot` ∈ {ardupilotmega, any} "
+        "(the HEARTBEAT.autopilot locked on; any = any but INVALID, docs/companion.md)."),
 }
 
 
