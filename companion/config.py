@@ -19,8 +19,8 @@ from typing import Any, Literal
 
 import yaml
 
+from companion import geometry as noise
 from companion.errors import ConfigError
-from companion.fusion import noise
 
 SensorKind = Literal["laser", "lidar", "radar"]
 SENSOR_KINDS: tuple[str, ...] = ("laser", "lidar", "radar")

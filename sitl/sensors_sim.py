@@ -33,9 +33,9 @@ from functools import cached_property
 
 import numpy as np
 
-from companion.avoid.limits import wrap_angle
 from companion.batch import EgoBatch, SensorFrameBatch
 from companion.config import SensorConfig
+from companion.geometry import wrap_angle
 from sitl.world import Obstacles, cast_rays
 
 

@@ -16,6 +16,7 @@ from companion.avoid.limits import limit_turn
 from companion.avoid.path import PathBatch, closest_point
 from companion.batch import EgoBatch, TrackBatch
 from companion.config import Airframe, AvoidanceConfig, Config
+from companion.geometry import G
 from tests.avoid_helpers import ego, path, truth_tracks
 
 CFG = Config(airframe=Airframe(speed_mps=12.0, max_yaw_rate_rad_s=math.radians(168.0)),
@@ -103,7 +104,7 @@ def test_turn_rate_is_limited_and_roll_is_coordinated():
     g, _ = step(truth_tracks([[(4.0, 0.0, 0.0, 0.0, 1.0)]]))
     omega = CFG.airframe.max_yaw_rate_rad_s
     assert abs(g.turn_rate[0]) == pytest.approx(omega)
-    assert math.tan(g.roll[0]) == pytest.approx(g.turn_rate[0] * 12.0 / 9.81)
+    assert math.tan(g.roll[0]) == pytest.approx(g.turn_rate[0] * 12.0 / G)
 
 
 @pytest.mark.parametrize("swirl", ["cpa", "goal"])

@@ -9,7 +9,8 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from companion.avoid.limits import G, coordinated_roll, limit_turn, wrap_angle
+from companion.avoid.limits import coordinated_roll, limit_turn
+from companion.geometry import G, wrap_angle
 
 angle = st.floats(-20.0, 20.0, allow_nan=False)
 
@@ -57,10 +58,10 @@ def test_coordinated_roll_formula():
     # 168 °/s at 15 m/s: tan φ = ωV/g
     omega = math.radians(168.0)
     phi = coordinated_roll(np.array([omega, -omega, 0.0]), np.array([15.0, 15.0, 15.0]))
-    assert phi[0] == pytest.approx(math.atan(omega * 15.0 / 9.81))
+    assert phi[0] == pytest.approx(math.atan(omega * 15.0 / G))
     assert math.degrees(phi[0]) == pytest.approx(77.5, abs=0.1)
     assert phi[1] == pytest.approx(-phi[0]) and phi[2] == 0.0
-    assert G == 9.81
+    assert G == 9.80665
 
 
 @given(st.floats(-6.0, 6.0), st.floats(0.0, 40.0))

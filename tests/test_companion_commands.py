@@ -15,6 +15,7 @@ from companion.app import build_drivers
 from companion.batch import EgoBatch, Guidance
 from companion.config import ConfigError, parse_config
 from companion.core import CompanionCore
+from companion.geometry import G
 from companion.link.commands import (
     ROLL_ONLY_MASK,
     AckBook,
@@ -53,7 +54,7 @@ def test_guard_never_lets_a_bad_value_through(course, rate, roll):
             if m.get_type() == "COMMAND_INT":
                 assert 0.0 <= m.param2 < 360.0
                 assert CFG.mavlink.lateral_accel_min_mps2 <= m.param3 <= (
-                    9.81 * math.tan(CFG.airframe.max_roll_rad) + 1e-9)
+                    G * math.tan(CFG.airframe.max_roll_rad) + 1e-9)
             else:
                 assert abs(Quaternion(list(m.q)).euler[0]) <= CFG.airframe.max_roll_rad + 1e-6
     bad = not all(math.isfinite(v) for v in (course, rate, roll)) or abs(rate) > OMEGA * (1 + 1e-9)

@@ -13,6 +13,7 @@ import math
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
+from companion.geometry import G
 from companion.link.commands import AUTO, GUIDED, LOITER, ROLL_ONLY_MASK
 from sitl.world import Circle
 from tests.companion_sitl import config, north_mission, start
@@ -58,7 +59,7 @@ def test_avoids_the_obstacle_then_hands_back_and_reaches_the_next_waypoint(steer
         heads = _commands(flight, mav.MAV_CMD_GUIDED_CHANGE_HEADING)
         assert heads and all(m.get_type() == "COMMAND_INT" for m in heads)
         assert all(0.0 <= m.param2 < 360.0 and m.param1 == 0 for m in heads)
-        cap = 9.81 * math.tan(cfg.airframe.max_roll_rad)
+        cap = G * math.tan(cfg.airframe.max_roll_rad)
         assert all(cfg.mavlink.lateral_accel_min_mps2 <= m.param3 <= cap + 1e-9 for m in heads)
         # re-sent on change only, far fewer than one per guidance step while engaged
         engaged_steps = sum(1 for _, _, phase in flight.steps if phase == "engaged")

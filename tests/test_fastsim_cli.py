@@ -9,6 +9,7 @@ from pathlib import Path
 
 import pytest
 
+from companion.geometry import G
 from sitl.cli import main
 
 LAYOUTS = Path(__file__).resolve().parents[1] / "examples" / "layouts"
@@ -55,7 +56,7 @@ def test_study_e1_reduced(capsys, tmp_path):
         assert set(r) == {"speed_mps", "min_yaw_rate_dps", "roll_deg"}
         w = math.radians(r["min_yaw_rate_dps"])
         assert 5.0 <= r["min_yaw_rate_dps"] <= 360.0
-        assert r["roll_deg"] == round(math.degrees(math.atan(w * r["speed_mps"] / 9.81)), 2)
+        assert r["roll_deg"] == round(math.degrees(math.atan(w * r["speed_mps"] / G)), 2)
     assert (tmp_path / "e1" / "e1_yaw_rate.png").stat().st_size > 0
 
 

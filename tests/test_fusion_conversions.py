@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from companion.fusion.conversions import clamp_spd, polar_to_cartesian
-from companion.fusion.noise import sigma_bearing, sigma_range
+from companion.geometry import sigma_bearing, sigma_range
 
 R_M, ALPHA, SR, SA = 50.0, math.radians(30.0), 0.5, math.radians(3.0)
 

@@ -1,28 +1,16 @@
 """Vehicle limits of the 2-D kinematic model: yaw-rate limit and coordinated-turn roll.
 
-ψ̇ = clamp(wrap(ψ_cmd − ψ)/dt, ±ω_max) (math.md (e), Kinematics) and tan φ = ωV/g
-(model.md §1). These are the only places the limits are applied, so the aircraft, the
-SITL and the fast-time simulator cannot disagree on them.
+ψ̇ = clamp(wrap(ψ_cmd − ψ)/dt, ±ω_max) and tan φ = ωV/g (docs/avoidance.md "Limits and
+the Guidance record"). These are the only places the limits are applied, so the aircraft,
+the SITL and the fast-time simulator cannot disagree on them. The wrap and g come from
+``companion.geometry``.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-G = 9.81  # m/s², the value the study uses for the coordinated-turn check
-
-
-_TWO_PI = 2.0 * np.pi
-
-
-def wrap_angle(a: np.ndarray) -> np.ndarray:
-    """Angle wrapped to [−π, π] (−π for an exact ±π, so such a turn goes right).
-
-    a − 2π⌊(a + π)/2π⌋: four cheap ufuncs, ~4x faster than ``np.remainder`` in the hot
-    path; rounding can land a few ulp outside [−π, π), which nothing downstream minds.
-    """
-    a = np.asarray(a, dtype=float)
-    return a - _TWO_PI * np.floor((a + np.pi) * (1.0 / _TWO_PI))
+from companion.geometry import G, wrap_angle
 
 
 def limit_turn(heading: np.ndarray, course_cmd: np.ndarray, dt: float,

@@ -37,9 +37,9 @@ from dataclasses import dataclass, field
 from pymavlink.dialects.v20 import ardupilotmega as mav
 from pymavlink.quaternion import Quaternion
 
-from companion.avoid.limits import G, wrap_angle
 from companion.batch import EgoBatch, Guidance
 from companion.config import Config
+from companion.geometry import G, wrap_angle
 from companion.link.frames import enu_rad_to_ned_deg, enu_roll_to_ned
 
 MANUAL, AUTO, RTL, LOITER, GUIDED = 0, 10, 11, 12, 15  # ArduPlane Mode::Number

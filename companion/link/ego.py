@@ -31,9 +31,9 @@ from dataclasses import dataclass
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from companion.avoid.limits import wrap_angle
 from companion.avoid.path import PathBatch
 from companion.batch import EgoBatch
+from companion.geometry import wrap_angle
 from companion.link.frames import (
     LocalFrame,
     cdeg_to_enu_rad,

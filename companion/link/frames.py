@@ -19,7 +19,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from companion.avoid.limits import wrap_angle
+from companion.geometry import wrap_angle
 
 _WGS84_A = 6378137.0
 _WGS84_E2 = 6.69437999014e-3
