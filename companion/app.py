@@ -38,7 +38,15 @@ from typing import Any
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from companion.config import Config, ConfigError, SensorConfig, load_config
+from companion.config import (
+    CanTransport,
+    Config,
+    ConfigError,
+    SensorConfig,
+    SerialTransport,
+    load_config,
+    transport_kind,
+)
 from companion.core import CompanionCore, check_supported
 from companion.link.commands import all_finite
 from companion.measurement import Return, Scan
@@ -162,19 +170,18 @@ def build_drivers(cfg: Config) -> dict[str, DriverStream]:
     for i, s in enumerate(cfg.sensors):
         tr, key = s.transport, f"sensors[{i}].transport"
         if s.kind in ("laser", "lidar"):
-            if tr.kind != "serial" or not tr.port:
-                raise ConfigError(f"{key}.kind", tr.kind,
+            if not isinstance(tr, SerialTransport):
+                raise ConfigError(f"{key}.kind", transport_kind(tr),
                                   "serial with a port (the LW20/C) for `companion run`")
             streams[s.id] = _lw20(s)
         else:
-            if tr.kind != "can":
-                raise ConfigError(f"{key}.kind", tr.kind, "can (a radar) for `companion run`")
+            if not isinstance(tr, CanTransport):
+                raise ConfigError(f"{key}.kind", transport_kind(tr),
+                                  "can (a radar) for `companion run`")
             if tr.protocol == "usharp":
                 streams[s.id] = _usharp(s)
-            elif tr.protocol == "t79":
+            else:  # t79: the config admits no other protocol
                 t79_buses.setdefault((tr.interface, tr.channel), []).append(s)
-            else:
-                raise ConfigError(f"{key}.protocol", tr.protocol, "usharp or t79")
     for (interface, channel), sensors in t79_buses.items():
         streams[f"t79@{interface}:{channel}"] = _t79(sensors)
     return streams

@@ -6,156 +6,308 @@ The same document drives the companion on the aircraft, the SITL and the layout 
 reaches the air. Angles are degrees in YAML (the edge) and radians in the dataclasses
 (the inside): read ``mount_yaw_rad``, never convert again downstream.
 
-Defaults come from ``shared/spec/model.md`` and ``math.md`` ([P] study values, [PROP]
-project proposals); see ``docs/configuration.md`` for the table.
+Each key is declared once, on its dataclass field (``key(...)``: YAML name, unit, bounds,
+one-line description, degrees flag; choices are the field's ``Literal`` type). Parsing,
+validation, ``dump_config`` and ``docs/configuration.md`` (``tools/config_reference.py``)
+are all derived from that declaration; docs/configuration.md "Why this schema" says why
+it is the standard library's ``dataclasses.field(metadata=...)`` and not a library.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, fields, replace
+import types
+from dataclasses import MISSING, dataclass, field, fields, replace
+from functools import cache
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, Union, get_args, get_origin, get_type_hints
 
 import yaml
 
-from companion import geometry as noise
-from companion.errors import ConfigError
+from companion import geometry
+from companion.errors import ConfigError, DriverConfigError
 
 SensorKind = Literal["laser", "lidar", "radar"]
-SENSOR_KINDS: tuple[str, ...] = ("laser", "lidar", "radar")
-CONVERSIONS: tuple[str, ...] = ("unbiased", "standard", "debiased", "identity")
-PROCESS_NOISE_MODELS: tuple[str, ...] = ("dwna", "cwna")
-AUTOPILOT_FLAVOURS: tuple[str, ...] = ("ardupilot", "px4")
-FUSION_MODES: tuple[str, ...] = ("weighted", "sequential")
-HEAD_ON_SIDES: tuple[str, ...] = ("right", "left")
-SWIRL_SIDES: tuple[str, ...] = ("cpa", "goal")  # docs/avoidance.md "Swirl side"
-STEERING_MODES: tuple[str, ...] = ("heading", "attitude")  # docs/companion.md "Steering"
+SENSOR_KINDS: tuple[str, ...] = get_args(SensorKind)
 
+
+# --------------------------------------------------------------------------- declaration
+
+@dataclass(frozen=True)
+class Key:
+    """The declaration of one YAML key, kept in its dataclass field's metadata."""
+
+    doc: str  # one line for docs/configuration.md
+    yaml: str = ""  # the YAML name when it is not the field's (the degrees keys)
+    unit: str = ""
+    lo: float | None = None  # inclusive bounds of a number
+    hi: float | None = None
+    deg: bool = False  # degrees in YAML, radians in the field
+
+
+_META = "companion.config"
+
+
+def key(doc: str, default: Any = MISSING, *, yaml: str = "", unit: str = "",
+        lo: float | None = None, hi: float | None = None, deg: bool = False) -> Any:
+    """A dataclass field declaring one YAML key; ``default`` is in the YAML unit.
+
+    (ruff's RUF009 cannot tell this is a field: the two non-scalar fields carry a noqa.)
+    """
+    if deg and isinstance(default, int | float):
+        default = math.radians(default)
+    meta = {_META: Key(doc, yaml, unit, lo, hi, deg)}
+    return field(metadata=meta) if default is MISSING else field(default=default, metadata=meta)
+
+
+@dataclass(frozen=True)
+class Spec:
+    """A declared key resolved against its field's type: what parsing and docs need."""
+
+    attr: str  # dataclass field
+    yaml: str  # YAML key
+    key: Key
+    type: str  # "int" | "float" | "choice" | "str" | "other" (parsed by its section)
+    choices: tuple[Any, ...]
+    default: Any  # MISSING when the key is required
+
+    @property
+    def allowed(self) -> str:
+        """The allowed values as the docs and the errors state them."""
+        if self.type == "choice":
+            return ", ".join(map(str, self.choices))
+        if self.type == "str":
+            return "a non-empty string"
+        return f"[{self.key.lo:g}, {self.key.hi:g}]"
+
+
+_TYPES: dict[object, str] = {int: "int", float: "float", str: "str"}
+_SPECS: dict[type, tuple[Spec, ...]] = {}
+
+
+def spec(cls: type) -> tuple[Spec, ...]:
+    """The declared keys of a config dataclass, in field order (resolved once per class)."""
+    if cls not in _SPECS:
+        _SPECS[cls] = _resolve(cls)
+    return _SPECS[cls]
+
+
+def _resolve(cls: type) -> tuple[Spec, ...]:
+    hints = get_type_hints(cls)
+    out = []
+    for f in fields(cls):
+        k = f.metadata.get(_META)
+        if k is None:
+            continue
+        tp = hints[f.name]
+        if get_origin(tp) in (Union, types.UnionType):  # X | None: None keeps the default
+            rest = [a for a in get_args(tp) if a is not type(None)]
+            tp = rest[0] if len(rest) == 1 else None  # a union of sections: "other"
+        choices: tuple[Any, ...] = get_args(tp) if get_origin(tp) is Literal else ()
+        kind = "choice" if choices else _TYPES.get(tp, "other")
+        out.append(Spec(f.name, k.yaml or f.name, k, kind, choices, f.default))
+    return tuple(out)
+
+
+# --------------------------------------------------------------------------- the schema
 
 @dataclass(frozen=True)
 class Airframe:
     """The aircraft as the 2-D kinematic model sees it."""
 
-    speed_mps: float = 12.0
-    max_yaw_rate_rad_s: float = math.radians(168.0)
-    wingspan_m: float = 2.4
-    max_roll_rad: float = math.radians(45.0)
+    speed_mps: float = key("cruise airspeed V of the 2-D model", 12.0, unit="m/s",
+                           lo=3.0, hi=40.0)
+    max_yaw_rate_rad_s: float = key("maximum turn rate ω_max (study default 168 °/s)", 168.0,
+                                    yaml="max_yaw_rate_dps", unit="°/s", lo=1.0, hi=360.0,
+                                    deg=True)
+    wingspan_m: float = key("wingspan b (sizes R_c, docs/avoidance.md)", 2.4, unit="m",
+                            lo=0.1, hi=10.0)
+    max_roll_rad: float = key("bank limit; commanded roll is clamped to it", 45.0,
+                              yaml="max_roll_deg", unit="°", lo=5.0, hi=80.0, deg=True)
 
 
 @dataclass(frozen=True)
-class TransportConfig:
-    """Where a real device is plugged in. Unused by the fast-time simulator.
+class SerialTransport:
+    """An LW20/C on a serial port. YAML: ``transport: {kind: serial, port, baud, protocol}``."""
 
-    ``kind`` is ``serial`` (``port``, ``baud``) or ``can`` (``interface`` as python-can
-    names it: socketcan, slcan, virtual; ``channel``; ``bitrate``).
-    """
+    port: str = key("serial device, e.g. /dev/ttyUSB0")
+    baud: int = key("serial baud rate (LW20 default 115200)", 115200, unit="bit/s",
+                    lo=300, hi=4_000_000)
+    protocol: Literal["mmi", "lwnx"] = key("LW20 protocol: text MMI or binary LWNX", "mmi")
 
-    kind: str = "none"
-    port: str = ""
-    baud: int = 115200
-    interface: str = "socketcan"
-    channel: str = "can0"
-    bitrate: int = 500000
-    protocol: str = ""  # LW20: "mmi" | "lwnx"; radar: "usharp" | "t79"
-    radar_id: int = 0  # T-79 CAN id offset 0..9, µSharp radar index 0..7
-    azimuth_sign: int = -1  # T-79: sign applied to the wire azimuth ([inferred], see docs)
+
+@dataclass(frozen=True)
+class CanTransport:
+    """A radar on a CAN bus. YAML: ``transport: {kind: can, protocol, interface, ...}``."""
+
+    protocol: Literal["usharp", "t79"] = key("radar: µSharp Patch hub or Ainstein T-79")
+    interface: str = key("python-can interface: socketcan, slcan, virtual", "socketcan")
+    channel: str = key("CAN channel, e.g. can0 or the slcan tty", "can0")
+    bitrate: int = key("CAN bitrate ([undocumented] for the µSharp hub; 500 kbit/s assumed)",
+                       500000, unit="bit/s", lo=10_000, hi=8_000_000)
+    radar_id: int = key("T-79 CAN id offset 0-9; µSharp radar index 0-7", 0, lo=0, hi=9)
+    azimuth_sign: int = key("T-79: sign applied to the wire azimuth, -1 or 1 (-1 as in "
+                            "Ainstein's ROS driver; [inferred])", -1, lo=-1, hi=1)
+
+
+Transport = SerialTransport | CanTransport
+TRANSPORT_KINDS: dict[str, type[SerialTransport] | type[CanTransport]] = {
+    "serial": SerialTransport, "can": CanTransport}
+
+
+def transport_kind(transport: Transport | None) -> str:
+    """The YAML ``kind`` of a transport: ``none`` (no device: the simulator), serial, can."""
+    if transport is None:
+        return "none"
+    return "serial" if isinstance(transport, SerialTransport) else "can"
+
+
+def can_transport(sensor: SensorConfig) -> CanTransport:
+    """A radar driver's view of its sensor: the CAN transport, or ``DriverConfigError``."""
+    if not isinstance(sensor.transport, CanTransport):
+        raise DriverConfigError(f"sensor {sensor.id}: transport is "
+                                f"{transport_kind(sensor.transport)}, a radar driver needs can")
+    return sensor.transport
 
 
 @dataclass(frozen=True)
 class SensorConfig:
     """One sensor of the layout. ``mount_yaw_rad`` is CCW from the nose (ENU-style)."""
 
-    id: str
-    kind: SensorKind
-    mount_yaw_rad: float = 0.0
-    range_m: float = 100.0
-    fov_rad: float = math.radians(0.3)
-    accuracy_m: float = 0.2
-    rate_hz: float = 388.0
-    angular_step_rad: float = math.radians(0.5)
-    angular_accuracy_rad: float | None = None  # None: derive from accuracy at half range
-    transport: TransportConfig = field(default_factory=TransportConfig)
+    id: str = key("unique name; default `<kind><index>`")
+    kind: SensorKind = key("laser, lidar or radar: selects the defaults by kind")  # noqa: RUF009
+    mount_yaw_rad: float = key("mounting yaw β, counter-clockwise from the nose (positive = "
+                               "left)", 0.0, yaml="mount_yaw_deg", unit="°", lo=-180.0,
+                               hi=180.0, deg=True)
+    range_m: float = key("maximum range R_d", 100.0, unit="m", lo=0.5, hi=1000.0)
+    fov_rad: float = key("horizontal field of view (laser: beam divergence)", 0.3,
+                         yaml="fov_deg", unit="°", lo=0.0, hi=360.0, deg=True)
+    accuracy_m: float = key("datasheet range accuracy A (σ_r = A/3)", 0.2, unit="m",
+                            lo=1e-4, hi=10.0)
+    rate_hz: float = key("measurement rate (LIDAR: scan rate)", 388.0, unit="Hz", lo=0.1,
+                         hi=20000.0)
+    angular_step_rad: float = key("LIDAR: one range every this many degrees", 0.5,
+                                  yaml="angular_step_deg", unit="°", lo=0.01, hi=45.0,
+                                  deg=True)
+    angular_accuracy_rad: float | None = key(
+        "bearing accuracy; if absent, derived from A at half range", None,
+        yaml="angular_accuracy_deg", unit="°", lo=1e-4, hi=45.0, deg=True)
+    transport: Transport | None = key("the device (below); none: the simulator", None)  # noqa: RUF009
 
     @property
     def sigma_range_m(self) -> float:
-        """σ_r = A/3 (math.md §0; companion.fusion.noise)."""
-        return noise.sigma_range(self.accuracy_m)
+        """σ_r = A/3 (``companion.geometry.sigma_range``)."""
+        return geometry.sigma_range(self.accuracy_m)
 
     @property
     def sigma_bearing_rad(self) -> float:
         """σ_α: from the angular accuracy if given, else cross-range A at half range, at 3σ."""
         if self.angular_accuracy_rad is not None:
-            return noise.sigma_from_angular_accuracy(self.angular_accuracy_rad)
-        return noise.sigma_bearing(self.accuracy_m, self.range_m)
+            return geometry.sigma_from_angular_accuracy(self.angular_accuracy_rad)
+        return geometry.sigma_bearing(self.accuracy_m, self.range_m)
 
 
 @dataclass(frozen=True)
 class FusionConfig:
-    """Tracking and fusion parameters (math.md §1, (a)-(c))."""
+    """Tracking and fusion parameters (docs/fusion.md)."""
 
-    process_noise: str = "dwna"
-    sigma_accel_mps2: float = 2.0
-    gate_chi2: float = 9.21
-    confirm_m: int = 2
-    confirm_n: int = 3
-    delete_after_s: float = 1.0
-    max_tracks: int = 4
-    max_obstacle_speed_mps: float = 15.0
-    radar_conversion: str = "unbiased"
-    diameter_p: float = 0.99
-    diameter_n: int = 20
-    min_diameter_m: float = 0.1
-    fusion_mode: str = "weighted"
-    weight_smoothing: float = 0.3
-    weight_tau: float = 1.0
-    reference_sigma_mps: float = 0.3
-    lidar_breakpoint_rad: float = math.radians(10.0)  # Borges & Aldon λ, docs/fusion.md
-    # σ of the unknown offset from a single beam's surface hit to the obstacle centre
-    # (docs/fusion.md "Single-beam lasers"): √(E[a²]/2) for radii a ~ U(0.5, 2) m (Table 4).
-    laser_centre_sigma_m: float = 0.94
+    process_noise: Literal["dwna", "cwna"] = key(
+        "process-noise model of the constant-velocity filter", "dwna")
+    sigma_accel_mps2: float = key("process noise σ_a of the constant-velocity model", 2.0,
+                                  unit="m/s²", lo=1e-3, hi=100.0)
+    gate_chi2: float = key("Mahalanobis gate (χ², 2 dof; 9.21 = 99 %)", 9.21, lo=0.1,
+                           hi=1000.0)
+    confirm_m: int = key("a track is confirmed after M hits ...", 2, lo=1, hi=16)
+    confirm_n: int = key("... out of N looks", 3, lo=1, hi=16)
+    delete_after_s: float = key("a track without an update for this long is deleted", 1.0,
+                                unit="s", lo=0.01, hi=60.0)
+    max_tracks: int = key("track slots K per lane", 4, lo=1, hi=64)
+    max_obstacle_speed_mps: float = key("initial velocity σ of a new track", 15.0,
+                                        unit="m/s", lo=0.0, hi=100.0)
+    radar_conversion: Literal["unbiased", "standard", "debiased", "identity"] = key(
+        "radar polar-to-Cartesian conversion (unbiased: Mo 1998)", "unbiased")
+    diameter_p: float = key("diameter filter: fraction p of the true size to reach (Eq. 2)",
+                            0.99, lo=1e-6, hi=0.999999)
+    diameter_n: int = key("diameter filter: in n cycles (G(0.99, 20) = 0.2057)", 20, lo=1,
+                          hi=10000)
+    min_diameter_m: float = key("diameter of a one-point cluster at least this (also "
+                                "radar-only tracks)", 0.1, unit="m", lo=0.0, hi=100.0)
+    fusion_mode: Literal["weighted", "sequential"] = key(
+        "multi-sensor fusion (weighted: our reading of Gageik et al. 2015, docs/fusion.md)",
+        "weighted")
+    weight_smoothing: float = key("weighted filter: smoothing β of the weights", 0.3,
+                                  lo=1e-3, hi=1.0)
+    weight_tau: float = key("weighted filter: weights closer than τ are fused, else the best "
+                            "is selected", 1.0, lo=0.0, hi=1000.0)
+    reference_sigma_mps: float = key("σ of the ego-motion reference velocity", 0.3,
+                                     unit="m/s", lo=0.0, hi=100.0)
+    lidar_breakpoint_rad: float = key("LIDAR clustering breakpoint angle λ (Borges & Aldon, "
+                                      "docs/fusion.md)", 10.0, yaml="lidar_breakpoint_deg",
+                                      unit="°", lo=1.0, hi=89.0, deg=True)
+    # √(E[a²]/2) for radii a ~ U(0.5, 2) m (docs/fusion.md "Single-beam lasers")
+    laser_centre_sigma_m: float = key("fixed laser: σ of the offset between the surface hit "
+                                      "and the centre", 0.94, unit="m", lo=0.0, hi=100.0)
 
 
 @dataclass(frozen=True)
 class AvoidanceConfig:
-    """Potential-field and CPA parameters (math.md (d), (e)).
+    """Potential-field and CPA parameters (docs/avoidance.md).
 
     Radii are margins measured from the obstacle's *surface* (its estimated radius is
     added per track), so the paper's 2:3:6 figure values map to ``r_c_m``, ``r_s_m``,
     ``r_a_m``.
     """
 
-    alpha_pf: float = 0.7
-    r_c_m: float = 2.0
-    r_s_m: float = 3.0
-    r_a_m: float = 6.0
-    swirl_gain: float = 2.0
-    cutoff_rad: float = math.radians(90.0)
-    look_ahead_s: float = 10.0
-    head_on_side: str = "right"
-    swirl_side: str = "cpa"  # [PROP]; "goal" = the paper's geometric rule, docs/avoidance.md
-    waypoint_radius_m: float | None = None  # None: max(R_s, V/ω_max)
+    alpha_pf: float = key("weight α_PF of the attractive field (Eq. 7)", 0.7, lo=0.0, hi=1.0)
+    r_c_m: float = key("collision margin R_c from the obstacle surface", 2.0, unit="m",
+                       lo=0.0, hi=1000.0)
+    r_s_m: float = key("safety margin R_s from the obstacle surface", 3.0, unit="m", lo=0.0,
+                       hi=1000.0)
+    r_a_m: float = key("action margin R_a: the repulsive field starts here", 6.0, unit="m",
+                       lo=0.0, hi=5000.0)
+    swirl_gain: float = key("swirl gain S_m; > 1 so the swirl beats the attraction inside R_s",
+                            2.0, lo=1.0001, hi=1000.0)
+    cutoff_rad: float = key("cut-off angle θ_c: obstacles behind it do not repel", 90.0,
+                            yaml="cutoff_deg", unit="°", lo=0.0, hi=180.0, deg=True)
+    look_ahead_s: float = key("CPA look-ahead T_look cap", 10.0, unit="s", lo=0.1, hi=600.0)
+    head_on_side: Literal["right", "left"] = key("side to pass a head-on obstacle", "right")
+    swirl_side: Literal["cpa", "goal"] = key(
+        "swirl side: from the CPA [PROP], or the paper's geometric rule (docs/avoidance.md "
+        "\"Swirl side\")", "cpa")
+    waypoint_radius_m: float | None = key("waypoint switching radius; default max(R_s, "
+                                          "V/ω_max)", None, unit="m", lo=0.1, hi=10000.0)
 
 
 @dataclass(frozen=True)
 class MavlinkConfig:
-    """The autopilot link of the companion."""
+    """The autopilot link of the companion (docs/companion.md)."""
 
-    endpoint: str = "udpin:127.0.0.1:14560"
-    flavour: str = "ardupilot"
-    source_system: int = 1
-    source_component: int = 191
-    guidance_rate_hz: float = 10.0
-    # The companion app's steering and hand-back (docs/companion.md).
-    steering: str = "heading"  # GUIDED_CHANGE_HEADING (43002) or SET_ATTITUDE_TARGET roll
-    hand_back_s: float = 3.0  # disengaged this long -> DO_SET_MODE AUTO
-    course_resend_deg: float = 5.0  # re-send 43002 when the course moves more than this
-    course_refresh_s: float = 2.0  # ... or this long after the last send
-    course_lead_s: float = 1.0  # a turn at the rate limit aims this far ahead
-    lateral_accel_min_mps2: float = 5.0  # floor of 43002 param3 (0 hardly turns)
-    ego_timeout_s: float = 1.0  # no position/velocity this long -> failsafe
-    sensor_timeout_s: float = 1.0  # a sensor silent this long -> failsafe
-    ack_timeout_s: float = 1.0  # a mode change not acknowledged in this time is re-sent
+    endpoint: str = key("pymavlink connection string", "udpin:127.0.0.1:14560")
+    flavour: Literal["ardupilot", "px4"] = key(
+        "autopilot (px4 is rejected at start: not implemented, docs/companion.md)",
+        "ardupilot")
+    source_system: int = key("MAVLink system id (the autopilot's)", 1, lo=1, hi=255)
+    source_component: int = key("MAVLink component id (191 = onboard computer)", 191, lo=1,
+                                hi=255)
+    guidance_rate_hz: float = key("rate of the fusion + guidance step and of roll setpoints",
+                                  10.0, unit="Hz", lo=0.5, hi=100.0)
+    steering: Literal["heading", "attitude"] = key(
+        "GUIDED_CHANGE_HEADING (43002), or a roll-only SET_ATTITUDE_TARGET stream", "heading")
+    hand_back_s: float = key("disengaged for this long before AUTO is restored", 3.0,
+                             unit="s", lo=0.0, hi=120.0)
+    course_resend_deg: float = key("43002 is re-sent when the course changes by more than "
+                                   "this", 5.0, unit="°", lo=0.1, hi=90.0)
+    course_refresh_s: float = key("... or at least this often", 2.0, unit="s", lo=0.1, hi=60.0)
+    course_lead_s: float = key("at the turn limit, the sent course leads by this much "
+                               "full-rate turn", 1.0, unit="s", lo=0.0, hi=10.0)
+    lateral_accel_min_mps2: float = key("floor of 43002's lateral-acceleration limit "
+                                        "(param3)", 5.0, unit="m/s²", lo=0.05, hi=50.0)
+    ego_timeout_s: float = key("ego state older than this: do not engage, hand back if "
+                               "engaged", 1.0, unit="s", lo=0.05, hi=10.0)
+    sensor_timeout_s: float = key("a sensor silent for this long is stale (same failsafe)",
+                                  1.0, unit="s", lo=0.05, hi=10.0)
+    ack_timeout_s: float = key("a command without COMMAND_ACK after this counts as refused",
+                               1.0, unit="s", lo=0.05, hi=10.0)
 
 
 @dataclass(frozen=True)
@@ -173,71 +325,19 @@ class Config:
         return replace(self, sensors=sensors)
 
 
-# --------------------------------------------------------------------------- validation
-
-# (yaml key, dataclass field, lower, upper, degrees->radians)
-_Rule = tuple[str, str, float, float, bool]
-
-_AIRFRAME: tuple[_Rule, ...] = (
-    ("speed_mps", "speed_mps", 3.0, 40.0, False),
-    ("max_yaw_rate_dps", "max_yaw_rate_rad_s", 1.0, 360.0, True),
-    ("wingspan_m", "wingspan_m", 0.1, 10.0, False),
-    ("max_roll_deg", "max_roll_rad", 5.0, 80.0, True),
-)
-_SENSOR: tuple[_Rule, ...] = (
-    ("mount_yaw_deg", "mount_yaw_rad", -180.0, 180.0, True),
-    ("range_m", "range_m", 0.5, 1000.0, False),
-    ("fov_deg", "fov_rad", 0.0, 360.0, True),
-    ("accuracy_m", "accuracy_m", 1e-4, 10.0, False),
-    ("rate_hz", "rate_hz", 0.1, 20000.0, False),
-    ("angular_step_deg", "angular_step_rad", 0.01, 45.0, True),
-    ("angular_accuracy_deg", "angular_accuracy_rad", 1e-4, 45.0, True),
-)
-_FUSION: tuple[_Rule, ...] = (
-    ("sigma_accel_mps2", "sigma_accel_mps2", 1e-3, 100.0, False),
-    ("gate_chi2", "gate_chi2", 0.1, 1000.0, False),
-    ("confirm_m", "confirm_m", 1, 16, False),
-    ("confirm_n", "confirm_n", 1, 16, False),
-    ("delete_after_s", "delete_after_s", 0.01, 60.0, False),
-    ("max_tracks", "max_tracks", 1, 64, False),
-    ("max_obstacle_speed_mps", "max_obstacle_speed_mps", 0.0, 100.0, False),
-    ("diameter_p", "diameter_p", 1e-6, 0.999999, False),
-    ("diameter_n", "diameter_n", 1, 10000, False),
-    ("min_diameter_m", "min_diameter_m", 0.0, 100.0, False),
-    ("weight_smoothing", "weight_smoothing", 1e-3, 1.0, False),
-    ("weight_tau", "weight_tau", 0.0, 1000.0, False),
-    ("reference_sigma_mps", "reference_sigma_mps", 0.0, 100.0, False),
-    ("lidar_breakpoint_deg", "lidar_breakpoint_rad", 1.0, 89.0, True),
-    ("laser_centre_sigma_m", "laser_centre_sigma_m", 0.0, 100.0, False),
-)
-_AVOID: tuple[_Rule, ...] = (
-    ("alpha_pf", "alpha_pf", 0.0, 1.0, False),
-    ("r_c_m", "r_c_m", 0.0, 1000.0, False),
-    ("r_s_m", "r_s_m", 0.0, 1000.0, False),
-    ("r_a_m", "r_a_m", 0.0, 5000.0, False),
-    ("swirl_gain", "swirl_gain", 1.0001, 1000.0, False),
-    ("cutoff_deg", "cutoff_rad", 0.0, 180.0, True),
-    ("look_ahead_s", "look_ahead_s", 0.1, 600.0, False),
-    ("waypoint_radius_m", "waypoint_radius_m", 0.1, 10000.0, False),
-)
-_MAVLINK: tuple[_Rule, ...] = (
-    ("source_system", "source_system", 1, 255, False),
-    ("source_component", "source_component", 1, 255, False),
-    ("guidance_rate_hz", "guidance_rate_hz", 0.5, 100.0, False),
-    ("hand_back_s", "hand_back_s", 0.0, 120.0, False),
-    ("course_resend_deg", "course_resend_deg", 0.1, 90.0, False),
-    ("course_refresh_s", "course_refresh_s", 0.1, 60.0, False),
-    ("course_lead_s", "course_lead_s", 0.0, 10.0, False),
-    ("lateral_accel_min_mps2", "lateral_accel_min_mps2", 0.05, 50.0, False),
-    ("ego_timeout_s", "ego_timeout_s", 0.05, 10.0, False),
-    ("sensor_timeout_s", "sensor_timeout_s", 0.05, 10.0, False),
-    ("ack_timeout_s", "ack_timeout_s", 0.05, 10.0, False),
-)
-_INT_FIELDS = {
-    "confirm_m", "confirm_n", "max_tracks", "diameter_n", "source_system", "source_component",
-    "baud", "bitrate", "radar_id", "azimuth_sign",
+#: Sensor defaults by kind, in YAML units (study Table 1); a layout overrides any of them.
+SENSOR_DEFAULTS: dict[str, dict[str, float]] = {
+    "laser": {"range_m": 100.0, "fov_deg": 0.3, "accuracy_m": 0.2, "rate_hz": 388.0},
+    "lidar": {"range_m": 100.0, "fov_deg": 70.0, "accuracy_m": 0.2, "rate_hz": 50.0,
+              "angular_step_deg": 0.5},
+    "radar": {"range_m": 120.0, "fov_deg": 50.0, "accuracy_m": 0.22, "rate_hz": 90.0},
 }
+#: The sections of the document after ``sensors``, by YAML key.
+SECTIONS: dict[str, type] = {"airframe": Airframe, "fusion": FusionConfig,
+                             "avoidance": AvoidanceConfig, "mavlink": MavlinkConfig}
 
+
+# --------------------------------------------------------------------------- validation
 
 def _number(key: str, value: object, lo: float, hi: float, integer: bool) -> float | int:
     allowed = f"{'an integer' if integer else 'a number'} in [{lo:g}, {hi:g}]"
@@ -250,10 +350,19 @@ def _number(key: str, value: object, lo: float, hi: float, integer: bool) -> flo
     return int(value) if integer else float(value)
 
 
-def _choice(key: str, value: object, options: tuple[str, ...]) -> str:
-    if value not in options:
-        raise ConfigError(key, value, "one of " + ", ".join(options))
-    return str(value)
+def _value(name: str, s: Spec, value: object) -> Any:
+    """One YAML value checked against its declaration (radians out for a degrees key)."""
+    if s.type == "choice":
+        if value not in s.choices:
+            raise ConfigError(name, value, "one of " + s.allowed)
+        return value
+    if s.type == "str":
+        if not isinstance(value, str) or not value:
+            raise ConfigError(name, value, s.allowed)
+        return value
+    assert s.key.lo is not None and s.key.hi is not None, f"{s.attr} declares no bounds"
+    v = _number(name, value, s.key.lo, s.key.hi, s.type == "int")
+    return math.radians(v) if s.key.deg else v
 
 
 def _mapping(key: str, value: object) -> dict[str, Any]:
@@ -264,157 +373,175 @@ def _mapping(key: str, value: object) -> dict[str, Any]:
     return value
 
 
-def _kwargs(prefix: str, raw: object, rules: tuple[_Rule, ...],
-            extra: dict[str, Any]) -> dict[str, Any]:
-    """Validate one mapping against its rules; unknown keys are errors (typos)."""
-    data = dict(_mapping(prefix, raw))
-    known = {r[0] for r in rules} | set(extra)
+def _kwargs(prefix: str, data: dict[str, Any], specs: tuple[Spec, ...],
+            scope: str = "") -> dict[str, Any]:
+    """Validate one mapping against its declared keys; unknown keys are errors (typos).
+
+    Keys declared with another type (``other``) are left to the caller. ``None`` for a
+    number keeps its default, as an empty YAML value reads. ``scope`` names a transport
+    kind in the messages (its ``kind`` key is read by the caller).
+    """
+    known = {s.yaml for s in specs} | ({"kind"} if scope else set())
     for k in data:
         if k not in known:
-            raise ConfigError(f"{prefix}.{k}", data[k],
-                              "one of the keys " + ", ".join(sorted(known)))
+            raise ConfigError(f"{prefix}.{k}", data[k], "one of the keys "
+                              + (f"of {scope}: " if scope else "") + ", ".join(sorted(known)))
     kwargs: dict[str, Any] = {}
-    for yaml_key, attr, lo, hi, deg in rules:
-        if yaml_key in data and data[yaml_key] is not None:
-            v = _number(f"{prefix}.{yaml_key}", data[yaml_key], lo, hi, attr in _INT_FIELDS)
-            kwargs[attr] = math.radians(v) if deg else v
-    for yaml_key, parse in extra.items():
-        if yaml_key in data:
-            kwargs[yaml_key] = parse(f"{prefix}.{yaml_key}", data[yaml_key])
+    for s in specs:
+        if s.type == "other" or s.yaml not in data:
+            continue
+        value = data[s.yaml]
+        if value is None and s.type in ("int", "float"):
+            continue
+        kwargs[s.attr] = _value(f"{prefix}.{s.yaml}", s, value)
+    for s in specs:
+        if s.default is MISSING and s.attr not in kwargs:
+            allowed = ("one of " if s.type == "choice" else "") + s.allowed
+            raise ConfigError(f"{prefix}.{s.yaml}", None,
+                              f"{allowed} (required{' by ' + scope if scope else ''})")
     return kwargs
 
 
-def _section(prefix: str, raw: object, rules: tuple[_Rule, ...], extra: dict[str, Any],
-             cls: type) -> Any:
-    return cls(**_kwargs(prefix, raw, rules, extra))
+@cache
+def _any_transport_specs() -> tuple[Spec, ...]:
+    """The keys of every transport kind; a shared key allows the union of the choices."""
+    merged: dict[str, Spec] = {}
+    for cls in TRANSPORT_KINDS.values():
+        for s in spec(cls):
+            if s.yaml in merged:
+                s = replace(s, choices=merged[s.yaml].choices + s.choices)
+            merged[s.yaml] = replace(s, default=None)  # nothing is required of no device
+    return tuple(merged.values())
 
 
-_SENSOR_DEFAULTS: dict[str, dict[str, float]] = {
-    # Study Table 1 (model.md §2); a layout overrides any of them.
-    "laser": {"range_m": 100.0, "fov_deg": 0.3, "accuracy_m": 0.2, "rate_hz": 388.0},
-    "lidar": {"range_m": 100.0, "fov_deg": 70.0, "accuracy_m": 0.2, "rate_hz": 50.0,
-              "angular_step_deg": 0.5},
-    "radar": {"range_m": 120.0, "fov_deg": 50.0, "accuracy_m": 0.22, "rate_hz": 90.0},
-}
+def _transport(key: str, raw: object) -> Transport | None:
+    """``kind: serial | can`` builds that transport; ``none`` (or no kind) is no device.
 
-
-def _transport(key: str, raw: object) -> TransportConfig:
-    data = dict(_mapping(key, raw))
-    known = {f.name for f in fields(TransportConfig)}
-    kwargs: dict[str, Any] = {}
-    for k, v in data.items():
-        if k not in known:
-            raise ConfigError(f"{key}.{k}", v, "one of the keys " + ", ".join(sorted(known)))
-        if k in _INT_FIELDS:
-            bounds = {"baud": (300, 4_000_000), "bitrate": (10_000, 8_000_000),
-                      "radar_id": (0, 9), "azimuth_sign": (-1, 1)}[k]
-            kwargs[k] = _number(f"{key}.{k}", v, *bounds, True)
-            if k == "azimuth_sign" and kwargs[k] == 0:
-                raise ConfigError(f"{key}.{k}", v, "-1 or 1")
-        else:
-            if not isinstance(v, str):
-                raise ConfigError(f"{key}.{k}", v, "a string")
-            kwargs[k] = v
-    if kwargs.get("kind", "none") not in ("none", "serial", "can"):
-        raise ConfigError(f"{key}.kind", kwargs["kind"], "one of none, serial, can")
-    return TransportConfig(**kwargs)
+    Without a device the other keys are still checked (a typo is an error) and unused, as
+    in the fast-time simulator, which reads no transport.
+    """
+    data = _mapping(key, raw)
+    kind = data.get("kind", "none")
+    if kind not in ("none", *TRANSPORT_KINDS):
+        raise ConfigError(f"{key}.kind", kind, "one of none, " + ", ".join(TRANSPORT_KINDS))
+    rest = {k: v for k, v in data.items() if k != "kind"}
+    if kind == "none":
+        _kwargs(key, rest, _any_transport_specs(), "any transport")
+        return None
+    cls = TRANSPORT_KINDS[kind]
+    kwargs = _kwargs(key, rest, spec(cls), f"a {kind} transport")
+    if kwargs.get("azimuth_sign") == 0:
+        raise ConfigError(f"{key}.azimuth_sign", data["azimuth_sign"], "-1 or 1")
+    return cls(**kwargs)
 
 
 def _sensor(key: str, raw: object, seen: set[str]) -> SensorConfig:
     data = dict(_mapping(key, raw))
-    kind = _choice(f"{key}.kind", data.get("kind"), SENSOR_KINDS)
+    kind = data.get("kind")
+    if kind not in SENSOR_KINDS:
+        raise ConfigError(f"{key}.kind", kind, "one of " + ", ".join(SENSOR_KINDS))
     sid = data.get("id", f"{kind}{len(seen)}")
     if not isinstance(sid, str) or not sid:
         raise ConfigError(f"{key}.id", sid, "a non-empty string")
     if sid in seen:
         raise ConfigError(f"{key}.id", sid, "an id not used by another sensor")
     seen.add(sid)
-    given = {k: v for k, v in data.items() if k not in ("kind", "id")}
-    merged = {**_SENSOR_DEFAULTS[kind], **given}
-    return SensorConfig(id=sid, kind=kind,  # type: ignore[arg-type]
-                        **_kwargs(key, merged, _SENSOR, {"transport": _transport}))
+    merged = {**SENSOR_DEFAULTS[kind], **data, "id": sid}
+    kwargs = _kwargs(key, merged, spec(SensorConfig))
+    if "transport" in data:
+        kwargs["transport"] = _transport(f"{key}.transport", data["transport"])
+    return SensorConfig(**kwargs)
 
 
-def _choice_parser(options: tuple[str, ...]):
-    return lambda key, value: _choice(key, value, options)
-
-
-def _string(key: str, value: object) -> str:
-    if not isinstance(value, str) or not value:
-        raise ConfigError(key, value, "a non-empty string")
-    return value
+def _section(prefix: str, raw: object, cls: type) -> Any:
+    """One section, then the rules between its keys (a key's own range is declared)."""
+    obj = cls(**_kwargs(prefix, _mapping(prefix, raw), spec(cls)))
+    if isinstance(obj, FusionConfig) and obj.confirm_m > obj.confirm_n:
+        raise ConfigError("fusion.confirm_m", obj.confirm_m,
+                          f"at most fusion.confirm_n = {obj.confirm_n}")
+    if isinstance(obj, AvoidanceConfig) and not obj.r_c_m < obj.r_s_m < obj.r_a_m:
+        raise ConfigError("avoidance.r_s_m", obj.r_s_m,
+                          f"r_c_m ({obj.r_c_m:g}) < r_s_m < r_a_m ({obj.r_a_m:g})")
+    return obj
 
 
 def parse_config(doc: object) -> Config:
     """Validate a parsed YAML document (a mapping) and build the ``Config``."""
     top = _mapping("<document>", doc)
-    allowed_top = ("airframe", "sensors", "fusion", "avoidance", "mavlink")
+    allowed_top = [f.name for f in fields(Config)]
     for k in top:
         if k not in allowed_top:
             raise ConfigError(k, top[k], "one of the top-level keys " + ", ".join(allowed_top))
-    airframe = _section("airframe", top.get("airframe"), _AIRFRAME, {}, Airframe)
+    airframe = _section("airframe", top.get("airframe"), Airframe)
     raw_sensors = top.get("sensors") or []
     if not isinstance(raw_sensors, list):
         raise ConfigError("sensors", raw_sensors, "a list of sensors")
     seen: set[str] = set()
     sensors = tuple(_sensor(f"sensors[{i}]", s, seen) for i, s in enumerate(raw_sensors))
-    fusion = _section("fusion", top.get("fusion"), _FUSION, {
-        "process_noise": _choice_parser(PROCESS_NOISE_MODELS),
-        "radar_conversion": _choice_parser(CONVERSIONS),
-        "fusion_mode": _choice_parser(FUSION_MODES),
-    }, FusionConfig)
-    if fusion.confirm_m > fusion.confirm_n:
-        raise ConfigError("fusion.confirm_m", fusion.confirm_m,
-                          f"at most fusion.confirm_n = {fusion.confirm_n}")
-    avoidance = _section("avoidance", top.get("avoidance"), _AVOID, {
-        "head_on_side": _choice_parser(HEAD_ON_SIDES),
-        "swirl_side": _choice_parser(SWIRL_SIDES),
-    }, AvoidanceConfig)
-    if not avoidance.r_c_m < avoidance.r_s_m < avoidance.r_a_m:
-        raise ConfigError("avoidance.r_s_m", avoidance.r_s_m,
-                          f"r_c_m ({avoidance.r_c_m:g}) < r_s_m < r_a_m ({avoidance.r_a_m:g})")
-    mavlink = _section("mavlink", top.get("mavlink"), _MAVLINK, {
-        "endpoint": _string, "flavour": _choice_parser(AUTOPILOT_FLAVOURS),
-        "steering": _choice_parser(STEERING_MODES),
-    }, MavlinkConfig)
-    return Config(airframe=airframe, sensors=sensors, fusion=fusion, avoidance=avoidance,
-                  mavlink=mavlink)
+    rest = {name: _section(name, top.get(name), cls) for name, cls in SECTIONS.items()
+            if cls is not Airframe}
+    return Config(airframe=airframe, sensors=sensors, **rest)
+
+
+class _StrictLoader(yaml.SafeLoader):
+    """PyYAML's SafeLoader, refusing a key given twice in one mapping.
+
+    PyYAML silently keeps the last of two equal keys, so ``range_m: 100`` left above an
+    edited ``range_m: 10`` would win or lose by position; the YAML spec requires unique
+    keys. The error names the dotted key and the line of its first use.
+    """
+
+    def construct_document(self, node: yaml.Node) -> Any:
+        _refuse_duplicates(node, "", set())
+        return super().construct_document(node)
+
+
+def _refuse_duplicates(node: yaml.Node, path: str, visited: set[int]) -> None:
+    if id(node) in visited:  # an alias: checked where its anchor is
+        return
+    visited.add(id(node))
+    if isinstance(node, yaml.MappingNode):
+        first: dict[str, int] = {}
+        for k, v in node.value:
+            name = f"{path}.{k.value}" if path else str(k.value)
+            if isinstance(k, yaml.ScalarNode):
+                if k.value in first:
+                    raise ConfigError(
+                        name, v.value if isinstance(v, yaml.ScalarNode) else "...",
+                        f"a key given once (first on line {first[k.value] + 1})")
+                first[k.value] = k.start_mark.line
+            _refuse_duplicates(v, name, visited)
+    elif isinstance(node, yaml.SequenceNode):
+        for i, item in enumerate(node.value):
+            _refuse_duplicates(item, f"{path}[{i}]", visited)
 
 
 def load_config(path: str | Path) -> Config:
     """Read and validate a YAML config file; errors name the file and the key."""
     p = Path(path)
     try:
-        doc = yaml.safe_load(p.read_text(encoding="utf-8"))
+        doc = yaml.load(p.read_text(encoding="utf-8"), Loader=_StrictLoader)
     except yaml.YAMLError as exc:
         raise ConfigError(str(p), "<unparseable YAML>", f"valid YAML ({exc})") from exc
     return parse_config(doc if doc is not None else {})
 
 
+def _dump(obj: object) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for s in spec(type(obj)):
+        v = getattr(obj, s.attr)
+        if v is not None and s.type != "other":
+            out[s.yaml] = round(math.degrees(v), 9) if s.key.deg else v
+    return out
+
+
 def dump_config(cfg: Config) -> dict[str, Any]:
     """The YAML-ready mapping of a config (degrees at the edge); ``parse_config`` inverts it."""
-    def section(obj: object, rules: tuple[_Rule, ...]) -> dict[str, Any]:
-        out: dict[str, Any] = {}
-        for yaml_key, attr, _lo, _hi, deg in rules:
-            v = getattr(obj, attr)
-            if v is not None:
-                out[yaml_key] = round(math.degrees(v), 9) if deg else v
-        return out
-
     sensors = []
     for s in cfg.sensors:
-        d = {"id": s.id, "kind": s.kind, **section(s, _SENSOR)}
-        if s.transport != TransportConfig():
-            d["transport"] = {f.name: getattr(s.transport, f.name) for f in fields(TransportConfig)}
+        d = _dump(s)
+        if s.transport is not None:
+            d["transport"] = {"kind": transport_kind(s.transport), **_dump(s.transport)}
         sensors.append(d)
-    return {
-        "airframe": section(cfg.airframe, _AIRFRAME),
-        "sensors": sensors,
-        "fusion": {**section(cfg.fusion, _FUSION), "process_noise": cfg.fusion.process_noise,
-                   "radar_conversion": cfg.fusion.radar_conversion,
-                   "fusion_mode": cfg.fusion.fusion_mode},
-        "avoidance": {**section(cfg.avoidance, _AVOID), "head_on_side": cfg.avoidance.head_on_side,
-                      "swirl_side": cfg.avoidance.swirl_side},
-        "mavlink": {**section(cfg.mavlink, _MAVLINK), "endpoint": cfg.mavlink.endpoint,
-                    "flavour": cfg.mavlink.flavour, "steering": cfg.mavlink.steering},
-    }
+    return {"airframe": _dump(cfg.airframe), "sensors": sensors,
+            **{name: _dump(getattr(cfg, name)) for name in SECTIONS if name != "airframe"}}

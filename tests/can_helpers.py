@@ -14,7 +14,7 @@ from contextlib import contextmanager
 
 import can
 
-from companion.config import SensorConfig, TransportConfig
+from companion.config import CanTransport, SensorConfig
 from companion.drivers.can_link import from_message, to_message
 
 # Half the 0.01 m / 0.01 m/s wire resolution, plus a float ulp: a value exactly halfway
@@ -31,9 +31,9 @@ def radar_sensor(sid: str = "radar0", *, channel: str = "unused", interface: str
                  radar_id: int = 0, rate_hz: float = 50.0, range_m: float = 120.0,
                  azimuth_sign: int = -1) -> SensorConfig:
     return SensorConfig(id=sid, kind="radar", rate_hz=rate_hz, range_m=range_m,
-                        transport=TransportConfig(kind="can", interface=interface,
-                                                  channel=channel, radar_id=radar_id,
-                                                  azimuth_sign=azimuth_sign))
+                        transport=CanTransport(protocol="t79", interface=interface,
+                                               channel=channel, radar_id=radar_id,
+                                               azimuth_sign=azimuth_sign))
 
 
 @contextmanager

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import fields
 from pathlib import Path
 
 from companion import config as c
@@ -18,6 +19,19 @@ def test_committed_reference_is_the_generated_one() -> None:
 
 def test_every_yaml_key_is_documented() -> None:
     doc = render()
-    for rules in (c._AIRFRAME, c._SENSOR, c._FUSION, c._AVOID, c._MAVLINK):
-        for yaml_key, *_ in rules:
-            assert f"| `{yaml_key}` |" in doc
+    classes = (c.SensorConfig, *c.TRANSPORT_KINDS.values(), *c.SECTIONS.values())
+    for cls in classes:
+        for s in c.spec(cls):
+            assert f"| `{s.yaml}` |" in doc and s.key.doc in doc
+
+
+def test_every_field_is_declared_once() -> None:
+    """A field without a declaration would be silently unparseable; each YAML key is unique."""
+    for cls in (c.SensorConfig, *c.TRANSPORT_KINDS.values(), *c.SECTIONS.values()):
+        declared = [s.attr for s in c.spec(cls)]
+        assert declared == [f.name for f in fields(cls)], cls
+        names = [s.yaml for s in c.spec(cls)]
+        assert len(set(names)) == len(names), cls
+        for s in c.spec(cls):
+            assert s.key.doc
+            assert s.type not in ("int", "float") or None not in (s.key.lo, s.key.hi), s.attr

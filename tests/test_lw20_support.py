@@ -13,7 +13,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from companion.config import SensorConfig, TransportConfig
+from companion.config import SensorConfig, SerialTransport
 from companion.drivers.capture import (
     CaptureError,
     CaptureRecord,
@@ -197,8 +197,7 @@ def test_driver_decodes_lwnx_distance_packets() -> None:
 
 def test_settings_from_sensor_and_bad_settings() -> None:
     sensor = SensorConfig(id="nose", kind="lidar", range_m=80.0, fov_rad=math.radians(60),
-                          rate_hz=97.0, transport=TransportConfig(kind="serial", port="/dev/x",
-                                                                  protocol="mmi"))
+                          rate_hz=97.0, transport=SerialTransport(port="/dev/x", protocol="mmi"))
     s = LW20Settings.from_sensor(sensor)
     assert (s.sensor_id, s.port, s.mmi_mode, s.max_range_m) == ("nose", "/dev/x", "scan", 80.0)
     assert (s.scan_low_deg, s.scan_high_deg) == pytest.approx((-30.0, 30.0))

@@ -18,7 +18,7 @@ from typing import Any, Protocol, TypeVar
 
 import can
 
-from companion.config import TransportConfig
+from companion.config import CanTransport
 from companion.drivers.can_frame import CanFrame, CanFrameError
 from companion.drivers.health import DriverHealth
 
@@ -45,8 +45,8 @@ def parse_can_spec(spec: str) -> tuple[str, str]:
     return interface, channel
 
 
-def open_bus(transport: TransportConfig, **kwargs: Any) -> can.BusABC:
-    """Open the bus a ``TransportConfig`` names; extra kwargs go to python-can.
+def open_bus(transport: CanTransport, **kwargs: Any) -> can.BusABC:
+    """Open the bus a ``CanTransport`` names; extra kwargs go to python-can.
 
     The bitrate is passed to slcan (it sets the adapter, ``S6`` = 500k). SocketCAN takes
     its bitrate from the kernel (``ip link set can0 type can bitrate 500000``) and the

@@ -15,7 +15,7 @@ import sys
 import time
 from collections.abc import Callable
 
-from companion.config import SensorConfig, TransportConfig
+from companion.config import CanTransport, SensorConfig
 from companion.drivers.can_link import CanTransportError, parse_can_spec
 from companion.drivers.capture import CaptureWriter
 from companion.drivers.t79.driver import T79Driver
@@ -66,9 +66,9 @@ def describe(scan: Scan) -> str:
 def _sensors(args: argparse.Namespace, interface: str, channel: str) -> list[SensorConfig]:
     return [SensorConfig(
         id=f"{args.kind}{n}", kind="radar", range_m=args.max_range_m, rate_hz=args.rate_hz,
-        transport=TransportConfig(kind="can", interface=interface, channel=channel,
-                                  bitrate=args.bitrate, protocol=args.kind, radar_id=n,
-                                  azimuth_sign=args.azimuth_sign))
+        transport=CanTransport(interface=interface, channel=channel,
+                               bitrate=args.bitrate, protocol=args.kind, radar_id=n,
+                               azimuth_sign=args.azimuth_sign))
         for n in (args.radar_id or [0])]
 
 

@@ -18,7 +18,6 @@ import numpy as np
 
 #: State indices observed by H = [[1, 0, 0, 0], [0, 0, 1, 0]].
 POS = (0, 2)
-PROCESS_NOISE_MODELS: tuple[str, ...] = ("dwna", "cwna")
 #: The upper triangle (i <= j) of a 4x4 covariance; the lower one is its mirror.
 UPPER = tuple((i, j) for i in range(4) for j in range(i, 4))
 

@@ -23,7 +23,7 @@ from collections.abc import AsyncIterator, Awaitable, Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
-from companion.config import SensorConfig
+from companion.config import SensorConfig, SerialTransport
 from companion.drivers.capture import CaptureWriter
 from companion.drivers.health import DriverHealth
 from companion.drivers.lw20 import lwnx, mmi
@@ -116,11 +116,11 @@ class LW20Settings:
         base: dict[str, Any] = {
             "sensor_id": sensor.id, "sigma_range_m": sensor.sigma_range_m,
             "sigma_bearing_rad": sensor.sigma_bearing_rad, "max_range_m": sensor.range_m,
-            "rate_hz": sensor.rate_hz, "port": sensor.transport.port,
-            "baud": sensor.transport.baud,
+            "rate_hz": sensor.rate_hz,
         }
-        if sensor.transport.protocol:
-            base["protocol"] = sensor.transport.protocol
+        tr = sensor.transport
+        if isinstance(tr, SerialTransport):
+            base.update(port=tr.port, baud=tr.baud, protocol=tr.protocol)
         if sensor.kind == "lidar":
             half = math.degrees(sensor.fov_rad) / 2.0
             base.update(mmi_mode="scan", scan_low_deg=-half, scan_high_deg=half)

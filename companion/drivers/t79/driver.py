@@ -18,7 +18,7 @@ from collections.abc import AsyncIterator, Callable, Sequence
 import can
 import numpy as np
 
-from companion.config import SensorConfig
+from companion.config import SensorConfig, can_transport
 from companion.drivers.can_frame import CanFrame, CanFrameError
 from companion.drivers.can_link import CanLink, CaptureSink, open_bus, run_in_thread
 from companion.drivers.health import DriverHealth
@@ -40,14 +40,14 @@ class T79Driver:
             raise ValueError("T79Driver needs at least one sensor")
         if stream not in STREAMS:
             raise ValueError(f"stream must be one of {', '.join(STREAMS)}, got {stream!r}")
-        ids = [s.transport.radar_id for s in sensors]
+        ids = [can_transport(s).radar_id for s in sensors]
         if len(set(ids)) != len(ids):
             raise ValueError(f"two sensors share a T-79 radar id: {ids}")
-        buses = {(s.transport.interface, s.transport.channel) for s in sensors}
+        buses = {(can_transport(s).interface, can_transport(s).channel) for s in sensors}
         if len(buses) != 1:
             raise ValueError(f"T-79 sensors of one driver must share one bus, got {sorted(buses)}")
-        self.sensors = {s.transport.radar_id: s for s in sensors}
-        self.health = {s.transport.radar_id: DriverHealth() for s in sensors}
+        self.sensors = {can_transport(s).radar_id: s for s in sensors}
+        self.health = {can_transport(s).radar_id: DriverHealth() for s in sensors}
         self.assemblers = {n: codec.ScanAssembler(n, h) for n, h in self.health.items()}
         self.stream = stream
         self.min_range_m = min_range_m
@@ -55,7 +55,7 @@ class T79Driver:
         self.clock = clock
         self.link_health = DriverHealth()
         self.acks = 0
-        first = sensors[0].transport
+        first = can_transport(sensors[0])
         opener = (lambda: bus) if bus is not None else (
             lambda: open_bus(first, **(bus_kwargs or {})))
         self.link = CanLink(opener, self.link_health, clock, capture)
@@ -134,7 +134,7 @@ class T79Driver:
 
     def _to_scan(self, done: codec.AssembledScan) -> Scan:
         sensor, health = self.sensors[done.radar], self.health[done.radar]
-        sign = sensor.transport.azimuth_sign
+        sign = can_transport(sensor).azimuth_sign
         kept = []
         for t in done.tracked if self.stream == "tracked" else done.raw:
             if t.range_cm < 0:

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 import can
 
-from companion.config import SensorConfig
+from companion.config import SensorConfig, can_transport
 from companion.drivers.can_frame import CanFrame, CanFrameError
 from companion.drivers.can_link import CanLink, CaptureSink, open_bus, run_in_thread
 from companion.drivers.health import DriverHealth
@@ -84,7 +84,7 @@ class UsharpDriver:
         if not sensor.rate_hz > 0:
             raise ValueError(f"sensor {sensor.id}: rate_hz must be > 0")
         self.sensor = sensor
-        self.sectors = tuple(sectors if sectors is not None else (sensor.transport.radar_id,))
+        self.sectors = tuple(sectors if sectors is not None else (can_transport(sensor).radar_id,))
         for s in self.sectors:
             codec.sector_bearing_rad(s)  # validates 0..7
         self.timing = timing or UsharpTiming()
@@ -95,7 +95,7 @@ class UsharpDriver:
         self.sleep = sleep
         self.health = DriverHealth()
         opener = (lambda: bus) if bus is not None else (
-            lambda: open_bus(sensor.transport, **(bus_kwargs or {})))
+            lambda: open_bus(can_transport(sensor), **(bus_kwargs or {})))
         self.link = CanLink(opener, self.health, clock, capture)
         self.state_codes: tuple[int, ...] | None = None
         self.unexpected_sectors: set[int] = set()
