@@ -32,9 +32,11 @@ def wrap_angle(a: float | np.ndarray) -> float | np.ndarray:
 
     One rule for arrays and for Python floats, bit for bit: a − 2π⌊(a + π)/2π⌋ (five
     cheap ufuncs, several times faster than ``np.remainder`` on a few hundred lanes), then
-    one 2π step for the few results that rounding leaves just outside the interval (near
-    odd multiples of π). A float or int in gives a float out (no numpy scalar overhead on
-    the MAVLink edge); anything else is taken as an array. Non-finite input gives NaN.
+    one exact 2π step for the results that rounding leaves just outside the interval
+    (within a few ulp of odd multiples of π; one check of max |w| keeps the common case
+    at two extra ufuncs). A float or int in gives a float out (no numpy scalar overhead on
+    the MAVLink edge), a 0-d array a numpy float; anything else is taken as an array.
+    Non-finite input gives NaN.
     """
     if isinstance(a, float | int) and not isinstance(a, bool):
         if not math.isfinite(a):
@@ -44,14 +46,13 @@ def wrap_angle(a: float | np.ndarray) -> float | np.ndarray:
             return w + _TWO_PI
         return w - _TWO_PI if w >= _PI else w
     x = np.asarray(a, dtype=float)
-    t = np.add(x, _PI)
-    np.multiply(t, _INV_TWO_PI, out=t)
-    np.floor(t, out=t)
-    np.multiply(t, _TWO_PI, out=t)
-    w = np.subtract(x, t, out=t)
-    np.add(w, _TWO_PI, out=w, where=w < -_PI)
-    np.subtract(w, _TWO_PI, out=w, where=w >= _PI)
-    return w
+    if x.ndim == 0:
+        return np.float64(wrap_angle(float(x)))
+    out: np.ndarray = x - _TWO_PI * np.floor((x + _PI) * _INV_TWO_PI)
+    if out.size and np.abs(out).max() >= _PI:  # NaN compares False: left as it is
+        np.add(out, _TWO_PI, out=out, where=out < -_PI)
+        np.subtract(out, _TWO_PI, out=out, where=out >= _PI)
+    return out
 
 
 # ------------------------------------------------------------------ accuracy -> σ

@@ -56,6 +56,11 @@ def test_wrap_examples() -> None:
     grid = wrap_angle(np.linspace(-50.0, 50.0, 1001).reshape(7, 143))
     assert grid.shape == (7, 143) and (grid >= -math.pi).all() and (grid < math.pi).all()
     assert wrap_angle(np.float64(7.0)) == pytest.approx(7.0 - 2 * math.pi)
+    zero_d = wrap_angle(np.asarray(7.0))
+    assert zero_d == wrap_angle(7.0) and isinstance(zero_d, np.floating)
+    assert wrap_angle(np.zeros(0)).shape == (0,)
+    below_pi = math.nextafter(math.pi, 0.0)  # a + π rounds up to 2π here: the fix-up's case
+    assert wrap_angle(below_pi) == below_pi and wrap_angle(np.array([below_pi]))[0] == below_pi
 
 
 def test_g_is_standard_gravity() -> None:
