@@ -42,22 +42,27 @@ WHY = """\
 Each key is declared once, on its dataclass field, with the standard library:
 `dataclasses.field(metadata=...)` through `companion.config.key(doc, default, yaml=,
 unit=, lo=, hi=, deg=)`; a choice is the field's `Literal[...]` type. Parsing, validation,
-`dump_config` and this page are derived from it. pydantic v2 and msgspec were measured on
-`examples/layouts/set_c.yaml` (same keys, bounds and choices; cold process, 2 shared
-cores, best of three):
+`dump_config` and this page are derived from it (`companion.config.spec`).
 
-| option | import | build the schema | validate set_c | installed size |
+pydantic v2 and msgspec were measured against it on `examples/layouts/set_c.yaml`, with
+models of the same keys, bounds and choices, each phase in a fresh process, best of 7
+(the machine was shared, load average about 6 on 2 cores, so absolute times are several
+times a quiet machine's; the ratios hold):
+
+| option | import the library | build the schema | validate set_c | install size |
 |---|---|---|---|---|
-| stdlib dataclasses (this) | 0 ms (already loaded) | ~8 ms (type hints, once) | 0.3 ms | 0 |
-| msgspec 0.23 | ~120 ms | ~8 ms | 0.7 ms | 0.8 MB |
-| pydantic 2.14 | ~480 ms | ~100 ms | 0.14 ms | 10 MB (+ 3 helper packages) |
+| stdlib dataclasses (this) | 0 (standard library) | 3 ms (type hints, once) | 0.3 ms | 0 |
+| msgspec 0.23 | 89 ms | 9 ms | 0.6 ms | 0.8 MB |
+| pydantic 2.14 | 605 ms | 175 ms | 0.1 ms | 10 MB and 3 helper packages |
 
-Validation is a fraction of a millisecond either way; what differs is start-up and the
-aircraft install, which stays small with no new dependency. Neither library gives the
-project's error (the dotted key, the value and the allowed range, as `ConfigError`) or
-the degrees-at-the-edge conversion without a translation layer of about the size of the
-validator itself, and neither refuses duplicate YAML keys (that is the loader's job:
-a `yaml.SafeLoader` subclass here). So the schema stays in the standard library.
+Validation is a fraction of a millisecond in every case; start-up and the aircraft
+install are what differ, and they favour adding nothing. Neither library gives the
+project's error (`ConfigError` with the dotted key, the value and the allowed range) or
+the degrees-at-the-edge conversion without a translation layer about the size of the
+validator itself, and neither refuses duplicate YAML keys (the loader's job: a
+`yaml.SafeLoader` subclass here). Against the hand-kept tables it replaced, a whole
+`load_config` of set_c costs about 30 ms more at start-up on the same loaded machine
+(import plus the first load: 127 ms against 95 ms, best of 9), once per process.
 """
 
 
