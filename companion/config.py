@@ -78,6 +78,8 @@ class Spec:
             return ", ".join(map(str, self.choices))
         if self.type == "str":
             return "a non-empty string"
+        if self.type == "other":
+            return "a mapping"
         return f"[{self.key.lo:g}, {self.key.hi:g}]"
 
 

@@ -89,8 +89,7 @@ def _table(title: str, cls: type, obj: object | None) -> list[str]:
         else:
             default = _SENSOR_SHOWN.get(s.yaml) or (
                 "by kind" if s.yaml in by_kind else _shown(s, s.default))
-        allowed = "a mapping, below" if s.type == "other" else s.allowed
-        out.append(f"| `{s.yaml}` | {s.key.unit} | {default} | {allowed} | {s.key.doc} |")
+        out.append(f"| `{s.yaml}` | {s.key.unit} | {default} | {s.allowed} | {s.key.doc} |")
     out.append("")
     if title in SECTION_NOTES:
         out += [SECTION_NOTES[title], ""]
