@@ -17,7 +17,7 @@ from dataclasses import replace
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from companion.avoid.limits import wrap_angle
+from companion.geometry import wrap_angle
 from companion.link.commands import HeadingLoop, HeadingSteering, Setpoint
 from companion.link.frames import ned_yaw_to_enu_rad
 from sitl.mavsim.harness import Sitl, SitlConfig

@@ -27,7 +27,8 @@ import importlib, json, pkgutil, sys
 before = set(sys.modules)
 import companion
 for info in pkgutil.walk_packages(companion.__path__, "companion."):
-    importlib.import_module(info.name)
+    if not info.name.endswith(".__main__"):  # importing __main__ runs the program
+        importlib.import_module(info.name)
 print(json.dumps(sorted({name.split(".")[0] for name in set(sys.modules) - before})))
 """
 

@@ -9,6 +9,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+import yaml
 
 from companion.app import build_drivers
 from companion.batch import EgoBatch
@@ -70,10 +71,13 @@ def altimeter_registered():
 
 
 def _altimeter_config() -> Config:
-    cfg = parse_config({"sensors": [{"id": "alt", "kind": "laser"}]})
-    sensor = replace(cfg.sensors[0], transport=SerialTransport(
-        port="/dev/ttyS3", protocol="altx"))  # type: ignore[arg-type]
-    return replace(cfg, sensors=(sensor,))
+    # the layout names the new protocol in YAML like any built-in one
+    return parse_config(yaml.safe_load("""
+sensors:
+  - id: alt
+    kind: laser
+    transport: {kind: serial, port: /dev/ttyS3, protocol: altx}
+"""))
 
 
 def test_a_new_device_is_one_backend_and_one_registry_line(altimeter_registered) -> None:

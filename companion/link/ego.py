@@ -39,8 +39,8 @@ from dataclasses import dataclass
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from companion.avoid.limits import wrap_angle
 from companion.batch import EgoBatch
+from companion.geometry import wrap_angle
 from companion.link.frames import (
     LocalFrame,
     cdeg_to_enu_rad,
