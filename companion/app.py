@@ -3,11 +3,11 @@
 The imperative shell around ``CompanionCore`` (companion/core.py), which holds every
 decision; this module only owns time, I/O and scheduling:
 
-- MAVLink: a pymavlink connection (``mavlink.endpoint``). pymavlink has no asyncio, so a
-  reader thread blocks in ``recv_match`` and hands each message, stamped with the
-  monotonic clock on arrival, to the loop (mavlink.md §3). Only the loop thread writes.
-  Every outgoing message is checked for non-finite fields once more before it is encoded
-  (``commands.all_finite``); one that fails is counted and dropped.
+- MAVLink: ``companion.link.transport.MavlinkLink`` (``mavlink.endpoint``), an asyncio
+  transport under pymavlink's parser, all on the loop thread; each message is handed to
+  the core stamped with the monotonic clock on arrival. Every outgoing message is checked
+  for non-finite fields once more before it is encoded; one that fails is counted and
+  dropped. Its counters are the health line's ``link`` (docs/companion.md "Link").
 - Drivers, from each sensor's ``transport``: LW20/C on ``serial`` (laser, or lidar = the
   LW20 on its servo); radars on ``can`` by ``transport.protocol``: ``usharp`` (one hub
   driver per sensor) or ``t79`` (one driver per bus for every T-79 on it). A driver that
@@ -30,17 +30,15 @@ import json
 import logging
 import signal
 import sys
-import threading
 import time
 from collections.abc import AsyncIterator, Callable
 from typing import Any
 
-from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from companion.config import Config, ConfigError, SensorConfig, load_config
 from companion.core import CompanionCore, check_supported
-from companion.link.commands import all_finite
+from companion.link.transport import MavlinkLink
 from companion.measurement import Return, Scan
 from companion.sensor_inbox import UnknownSensorError
 
@@ -48,58 +46,6 @@ log = logging.getLogger("companion")
 
 DRIVER_RETRY_S = 1.0
 HEALTH_PERIOD_S = 5.0
-READ_TIMEOUT_S = 0.2
-
-
-class MavlinkLink:
-    """A pymavlink connection with a reader thread feeding an asyncio queue."""
-
-    def __init__(self, endpoint: str, source_system: int, source_component: int) -> None:
-        self.conn = mavutil.mavlink_connection(
-            endpoint, source_system=source_system, source_component=source_component,
-            dialect="ardupilotmega", autoreconnect=True)
-        self.bad_frames = 0
-        self.blocked = 0  # outgoing messages with a non-finite field (never sent)
-        self.sent = 0
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
-
-    def start(self, loop: asyncio.AbstractEventLoop,
-              deliver: Callable[[mav.MAVLink_message, float], None]) -> None:
-        def read() -> None:
-            while not self._stop.is_set():
-                try:
-                    msg = self.conn.recv_match(blocking=True, timeout=READ_TIMEOUT_S)
-                except OSError as exc:  # a serial port unplugged, a socket error
-                    log.warning("MAVLink read failed: %s", exc)
-                    time.sleep(READ_TIMEOUT_S)
-                    continue
-                if msg is None:
-                    continue
-                if msg.get_type() == "BAD_DATA":
-                    self.bad_frames += 1
-                    continue
-                loop.call_soon_threadsafe(deliver, msg, time.monotonic())
-
-        self._thread = threading.Thread(target=read, name="mavlink-reader", daemon=True)
-        self._thread.start()
-
-    def send(self, msg: mav.MAVLink_message) -> None:
-        if not all_finite(msg):
-            self.blocked += 1
-            log.error("refused to send %s with a non-finite field", msg.get_type())
-            return
-        try:
-            self.conn.mav.send(msg)
-            self.sent += 1
-        except OSError as exc:
-            log.warning("MAVLink send failed: %s", exc)
-
-    def close(self) -> None:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=2.0)
-        self.conn.close()
 
 
 # ---------------------------------------------------------------------------- drivers
@@ -208,6 +154,7 @@ class CompanionApp:
         self.core = CompanionCore(cfg)
         self.drivers = build_drivers(cfg) if drivers is None else drivers
         self.overruns = 0
+        self.link: MavlinkLink | None = None
         self._stopping = asyncio.Event()
 
     def stop(self) -> None:
@@ -216,7 +163,7 @@ class CompanionApp:
     async def run(self, link: MavlinkLink | None = None) -> None:
         loop = asyncio.get_running_loop()
         mc = self.cfg.mavlink
-        link = link or MavlinkLink(mc.endpoint, mc.source_system, mc.source_component)
+        link = self.link = link or MavlinkLink.from_config(mc, self._is_autopilot)
 
         def deliver(msg: mav.MAVLink_message, t: float) -> None:
             for reply in self.core.on_message(msg, t):
@@ -250,12 +197,19 @@ class CompanionApp:
                     await task
             link.close()
 
+    def _is_autopilot(self, msg: mav.MAVLink_message) -> bool:
+        """The link answers the address of the autopilot the core has locked on."""
+        return (msg.get_type() == "HEARTBEAT"
+                and self.core.target == (msg.get_srcSystem(), msg.get_srcComponent()))
+
     def health(self, now: float) -> dict[str, Any]:
         # the loop's clock is time.monotonic, the drivers' clock too; injected test streams
         # that are plain callables have no health of their own
         drivers = {name: s.snapshot(now) for name, s in self.drivers.items()
                    if isinstance(s, DriverStream)}
-        return {**self.core.health(now), "loop_overruns": self.overruns, "drivers": drivers}
+        link = {} if self.link is None else {"link": self.link.health()}
+        return {**self.core.health(now), "loop_overruns": self.overruns, "drivers": drivers,
+                **link}
 
 
 def _run(args: argparse.Namespace) -> int:

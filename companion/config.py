@@ -138,6 +138,15 @@ class AvoidanceConfig:
 
 
 @dataclass(frozen=True)
+class SigningConfig:
+    """MAVLink 2 signing of the link (docs/companion.md "Signing")."""
+
+    key_file: str
+    link_id: int = 0
+    accept_unsigned: bool = False
+
+
+@dataclass(frozen=True)
 class MavlinkConfig:
     """The autopilot link of the companion."""
 
@@ -156,6 +165,8 @@ class MavlinkConfig:
     ego_timeout_s: float = 1.0  # no position/velocity this long -> failsafe
     sensor_timeout_s: float = 1.0  # a sensor silent this long -> failsafe
     ack_timeout_s: float = 1.0  # a mode change not acknowledged in this time is re-sent
+    max_peers: int = 8  # udpin: UDP peers answered besides the autopilot (docs/companion.md)
+    signing: SigningConfig | None = None
 
 
 @dataclass(frozen=True)
@@ -232,10 +243,11 @@ _MAVLINK: tuple[_Rule, ...] = (
     ("ego_timeout_s", "ego_timeout_s", 0.05, 10.0, False),
     ("sensor_timeout_s", "sensor_timeout_s", 0.05, 10.0, False),
     ("ack_timeout_s", "ack_timeout_s", 0.05, 10.0, False),
+    ("max_peers", "max_peers", 1, 1024, False),
 )
 _INT_FIELDS = {
     "confirm_m", "confirm_n", "max_tracks", "diameter_n", "source_system", "source_component",
-    "baud", "bitrate", "radar_id", "azimuth_sign",
+    "baud", "bitrate", "radar_id", "azimuth_sign", "max_peers",
 }
 
 
@@ -345,6 +357,22 @@ def _string(key: str, value: object) -> str:
     return value
 
 
+def _signing(key: str, value: object) -> SigningConfig | None:
+    data = dict(_mapping(key, value))
+    for k in data:
+        if k not in ("key_file", "link_id", "accept_unsigned"):
+            raise ConfigError(f"{key}.{k}", data[k], "one of the keys accept_unsigned, "
+                              "key_file, link_id")
+    if not data:
+        return None
+    accept = data.get("accept_unsigned", False)
+    if not isinstance(accept, bool):
+        raise ConfigError(f"{key}.accept_unsigned", accept, "true or false")
+    return SigningConfig(_string(f"{key}.key_file", data.get("key_file")),
+                         int(_number(f"{key}.link_id", data.get("link_id", 0), 0, 255, True)),
+                         accept)
+
+
 def parse_config(doc: object) -> Config:
     """Validate a parsed YAML document (a mapping) and build the ``Config``."""
     top = _mapping("<document>", doc)
@@ -375,7 +403,7 @@ def parse_config(doc: object) -> Config:
                           f"r_c_m ({avoidance.r_c_m:g}) < r_s_m < r_a_m ({avoidance.r_a_m:g})")
     mavlink = _section("mavlink", top.get("mavlink"), _MAVLINK, {
         "endpoint": _string, "flavour": _choice_parser(AUTOPILOT_FLAVOURS),
-        "steering": _choice_parser(STEERING_MODES),
+        "steering": _choice_parser(STEERING_MODES), "signing": _signing,
     }, MavlinkConfig)
     return Config(airframe=airframe, sensors=sensors, fusion=fusion, avoidance=avoidance,
                   mavlink=mavlink)
@@ -416,5 +444,8 @@ def dump_config(cfg: Config) -> dict[str, Any]:
         "avoidance": {**section(cfg.avoidance, _AVOID), "head_on_side": cfg.avoidance.head_on_side,
                       "swirl_side": cfg.avoidance.swirl_side},
         "mavlink": {**section(cfg.mavlink, _MAVLINK), "endpoint": cfg.mavlink.endpoint,
-                    "flavour": cfg.mavlink.flavour, "steering": cfg.mavlink.steering},
+                    "flavour": cfg.mavlink.flavour, "steering": cfg.mavlink.steering,
+                    **({} if cfg.mavlink.signing is None else {"signing": {
+                        f.name: getattr(cfg.mavlink.signing, f.name)
+                        for f in fields(SigningConfig)}})},
     }

@@ -67,6 +67,7 @@ DESCRIPTIONS: dict[str, str] = {
     "ego_timeout_s": "ego state older than this: do not engage, hand back if engaged",
     "sensor_timeout_s": "a sensor silent for this long is stale (same failsafe)",
     "ack_timeout_s": "a command without COMMAND_ACK after this counts as refused",
+    "max_peers": "udpin: UDP peers answered before the autopilot is known (oldest evicted)",
 }
 
 TRANSPORT_NOTES: dict[str, str] = {
@@ -104,7 +105,8 @@ SECTION_NOTES: dict[str, str] = {
         "`endpoint` is a pymavlink connection string (default `udpin:127.0.0.1:14560`); "
         "`flavour` ∈ {ardupilot, px4} (px4 is rejected at start: not implemented, "
         "docs/companion.md); `steering` ∈ {heading, attitude} (GUIDED_CHANGE_HEADING 43002, "
-        "or a roll-only SET_ATTITUDE_TARGET stream)."),
+        "or a roll-only SET_ATTITUDE_TARGET stream). `signing: {key_file, link_id, "
+        "accept_unsigned}` turns on MAVLink 2 signing (docs/companion.md \"Signing\")."),
 }
 
 

@@ -1,0 +1,306 @@
+"""The companion's MAVLink transport on real sockets: the flood crash, peers, endpoints, counts.
+
+The first test is the regression of issue 12 "the link, tried as an attacker" item 1:
+3000 one-byte UDP datagrams, each from a new source port, while the link sends. On the
+pymavlink ``udpin`` link it replaced, the reader thread grew the connection's set of
+client addresses while ``send`` iterated it (``RuntimeError: Set changed size during
+iteration``), and every junk sender stayed in the set, so one send cost one ``sendto``
+per junk sender.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import os
+import socket
+import statistics
+import threading
+import time
+from pathlib import Path
+
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
+from companion.config import parse_config
+from companion.errors import ConfigError
+from companion.link.transport import MavlinkLink, PeerTable, parse_endpoint
+
+JUNK_SENDERS = 3000
+
+
+def _free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _heartbeat() -> mav.MAVLink_heartbeat_message:
+    return mav.MAVLink_heartbeat_message(mav.MAV_TYPE_ONBOARD_CONTROLLER,
+                                         mav.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3)
+
+
+def _autopilot_heartbeat(packer: mav.MAVLink) -> bytes:
+    return mav.MAVLink_heartbeat_message(mav.MAV_TYPE_FIXED_WING, mav.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                                         0, 10, mav.MAV_STATE_ACTIVE, 3).pack(packer)
+
+
+def _flood(port: int, n: int) -> None:
+    """n one-byte datagrams, each from a socket of its own (a new source port)."""
+    for _ in range(n):
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            s.sendto(b"\xfd", ("127.0.0.1", port))
+
+
+async def _until(cond, timeout: float = 2.0) -> None:
+    end = time.monotonic() + timeout
+    while not cond():
+        if time.monotonic() > end:
+            raise AssertionError("condition not met in time")
+        await asyncio.sleep(0.005)
+
+
+def test_one_byte_datagrams_from_new_ports_neither_crash_nor_slow_the_link():
+    port = _free_port()
+
+    async def main() -> tuple[float, float, MavlinkLink, int]:
+        loop = asyncio.get_running_loop()
+        link = MavlinkLink(f"udpin:127.0.0.1:{port}", 1, 191)
+        got: list[mav.MAVLink_message] = []
+        link.start(loop, lambda m, t: got.append(m))
+        autopilot = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        autopilot.bind(("127.0.0.1", 0))
+        autopilot.setblocking(False)
+        packer = mav.MAVLink(None, srcSystem=1, srcComponent=1)
+        try:
+            await _until(lambda: link.state == "open")
+            autopilot.sendto(_autopilot_heartbeat(packer), ("127.0.0.1", port))
+            await _until(lambda: got)
+            flooder = threading.Thread(target=_flood, args=(port, JUNK_SENDERS))
+            flooder.start()
+            during = []
+            while flooder.is_alive():  # send as the guidance loop does, during the flood
+                t0 = time.perf_counter()
+                link.send(_heartbeat())
+                during.append(time.perf_counter() - t0)
+                await asyncio.sleep(0)
+            flooder.join()
+            await asyncio.sleep(0.2)  # let the last datagrams arrive
+            after = []
+            for _ in range(200):
+                t0 = time.perf_counter()
+                link.send(_heartbeat())
+                after.append(time.perf_counter() - t0)
+            await asyncio.sleep(0.1)
+            received = 0
+            while True:  # the autopilot still hears us
+                try:
+                    autopilot.recv(4096)
+                except BlockingIOError:
+                    break
+                received += 1
+            return statistics.median(during), statistics.median(after), link, received
+        finally:
+            autopilot.close()
+            link.close()
+
+    during, after, link, received = asyncio.run(main())
+    # one pack + one sendto: tens of µs; 1 ms leaves a loaded 2-core machine a wide margin
+    # (pymavlink's set of 1927 junk senders made one send 20.7 ms)
+    assert during < 1e-3 and after < 1e-3
+    # the junk is counted (the kernel drops part of a flood the loop cannot read as fast)
+    assert link.bad_frames >= 100 and link.frames_received == 1
+    assert link.peers.size() == 1  # junk never enters the table; the autopilot is pinned
+    assert received >= 200
+
+
+def test_peer_table_pins_the_autopilot_and_evicts_the_oldest_peer():
+    table = PeerTable(cap=3)
+    for p in range(5):
+        table.heard(("10.0.0.1", p))
+    assert table.size() == 3 and table.evicted == 2
+    assert table.targets() == (("10.0.0.1", 2), ("10.0.0.1", 3), ("10.0.0.1", 4))
+    table.heard(("10.0.0.1", 2))  # heard again: now the newest
+    table.heard(("10.0.0.1", 9))
+    assert ("10.0.0.1", 3) not in table.targets()
+    table.pin(("10.0.0.2", 1))  # the autopilot: answered alone, never evicted
+    for p in range(100, 110):
+        table.heard(("10.0.0.1", p))
+    assert table.targets() == (("10.0.0.2", 1),)
+    assert table.size() <= 3 + 1
+    table.pin(("10.0.0.2", 7))  # the autopilot's heartbeat from a new port: re-pinned
+    assert table.targets() == (("10.0.0.2", 7),)
+
+
+def test_the_link_answers_only_the_autopilot_once_it_is_known():
+    port = _free_port()
+
+    async def main() -> tuple[int, int]:
+        loop = asyncio.get_running_loop()
+        link = MavlinkLink(f"udpin:127.0.0.1:{port}", 1, 191,
+                           is_autopilot=lambda m: m.get_srcComponent() == 1)
+        link.start(loop, lambda m, t: None)
+        socks = []
+        for _ in range(2):
+            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            s.bind(("127.0.0.1", 0))
+            s.setblocking(False)
+            socks.append(s)
+        autopilot, gcs = socks
+        try:
+            await _until(lambda: link.state == "open")
+            gcs.sendto(mav.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3).pack(
+                mav.MAVLink(None, 255, 190)), ("127.0.0.1", port))
+            await _until(lambda: link.frames_received == 1)
+            link.send(_heartbeat())  # only the GCS known: it is answered
+            autopilot.sendto(_autopilot_heartbeat(mav.MAVLink(None, 1, 1)), ("127.0.0.1", port))
+            await _until(lambda: link.frames_received == 2)
+            link.send(_heartbeat())  # the autopilot known: only it is answered
+            await asyncio.sleep(0.1)
+            counts = []
+            for s in socks:
+                n = 0
+                with contextlib.suppress(BlockingIOError):
+                    while s.recv(4096):
+                        n += 1
+                counts.append(n)
+            return counts[0], counts[1]
+        finally:
+            for s in socks:
+                s.close()
+            link.close()
+
+    to_autopilot, to_gcs = asyncio.run(main())
+    assert (to_autopilot, to_gcs) == (1, 1)
+
+
+def test_nonfinite_messages_are_blocked_and_counted():
+    async def main() -> MavlinkLink:
+        link = MavlinkLink(f"udpout:127.0.0.1:{_free_port()}", 1, 191)
+        link.start(asyncio.get_running_loop(), lambda m, t: None)
+        await _until(lambda: link.state == "open")
+        link.send(mav.MAVLink_command_int_message(1, 1, 0, 43002, 0, 0, 0, float("nan"), 5.0,
+                                                  0, 0, 0, 0))
+        link.send(_heartbeat())
+        link.close()
+        return link
+
+    link = asyncio.run(main())
+    assert link.blocked == 1 and link.sent == 1
+    health = link.health()
+    assert health["blocked"] == 1 and health["sent"] == 1 and health["state"] == "closed"
+
+
+@pytest.mark.parametrize("text, kind, where", [
+    ("udpin:127.0.0.1:14560", "udpin", ("127.0.0.1", 14560)),
+    ("udpout:10.0.0.2:14550", "udpout", ("10.0.0.2", 14550)),
+    ("udp:0.0.0.0:14560", "udpin", ("0.0.0.0", 14560)),
+    ("tcp:127.0.0.1:5760", "tcp", ("127.0.0.1", 5760)),
+    ("/dev/ttyAMA0,921600", "serial", ("/dev/ttyAMA0", 921600)),
+    ("/dev/serial0", "serial", ("/dev/serial0", 115200)),  # pymavlink's default baud
+])
+def test_endpoints_parse(text, kind, where):
+    ep = parse_endpoint(text)
+    assert ep.kind == kind
+    assert (ep.address, ep.baud if kind == "serial" else ep.port) == where
+
+
+@pytest.mark.parametrize("text", ["udpin:127.0.0.1", "tcp:host:port", "mqtt:broker:1883",
+                                  "ttyUSB0", "/dev/ttyUSB0,fast", "udpin:127.0.0.1:70000"])
+def test_unknown_or_malformed_endpoints_are_config_errors_naming_the_key(text):
+    with pytest.raises(ConfigError) as exc:
+        parse_endpoint(text)
+    assert exc.value.key == "mavlink.endpoint"
+
+
+def test_companion_run_refuses_an_unknown_scheme_in_one_line(tmp_path: Path):
+    import subprocess
+    import sys
+
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text("mavlink: {endpoint: 'mqtt:broker:1883'}\n"
+                   "sensors: [{id: lw20, kind: laser, transport: {kind: serial, "
+                   "port: /dev/null}}]\n")
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parent.parent)}
+    run = f"from companion.cli import main; raise SystemExit(main(['run', '--config', '{cfg}']))"
+    out = subprocess.run([sys.executable, "-c", run],
+                         capture_output=True, text=True, timeout=60, env=env)
+    assert out.returncode != 0
+    assert "Traceback" not in out.stderr
+    lines = [ln for ln in out.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and "mavlink.endpoint" in lines[0]
+
+
+def test_a_serial_port_that_appears_later_is_opened(tmp_path: Path):
+    """The autopilot's port is absent at start: the link waits, retries and opens it."""
+    master, slave = os.openpty()
+    path = tmp_path / "ttyAP"
+
+    async def main() -> tuple[MavlinkLink, list[str], list[mav.MAVLink_message]]:
+        loop = asyncio.get_running_loop()
+        link = MavlinkLink(f"{path},921600", 1, 191, retry_s=0.05)
+        got: list[mav.MAVLink_message] = []
+        states: list[str] = []
+        link.start(loop, lambda m, t: got.append(m))
+        try:
+            await asyncio.sleep(0.3)
+            states.append(link.state)
+            failures = link.open_failures
+            path.symlink_to(os.ttyname(slave))
+            await _until(lambda: link.state == "open")
+            states.append(link.state)
+            os.write(master, _autopilot_heartbeat(mav.MAVLink(None, 1, 1)))
+            await _until(lambda: got)
+            link.send(_heartbeat())
+            await asyncio.sleep(0.05)
+            reply = mav.MAVLink(None)
+            msgs = reply.parse_buffer(os.read(master, 4096)) or []
+            assert [m.get_type() for m in msgs] == ["HEARTBEAT"]
+            assert failures >= 2  # retried while waiting
+            return link, states, got
+        finally:
+            link.close()
+
+    try:
+        link, states, got = asyncio.run(main())
+    finally:
+        os.close(master)
+        os.close(slave)
+    assert states == ["waiting", "open"]
+    assert got[0].get_type() == "HEARTBEAT"
+    assert link.health()["open_failures"] == link.open_failures
+
+
+def test_tcp_stream_frames_split_anywhere_are_parsed():
+    async def main() -> list[str]:
+        got: list[str] = []
+        server_ready = asyncio.Event()
+        writers: list[asyncio.StreamWriter] = []
+
+        async def serve(reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+            writers.append(writer)
+            server_ready.set()
+
+        server = await asyncio.start_server(serve, "127.0.0.1", 0)
+        port = server.sockets[0].getsockname()[1]
+        link = MavlinkLink(f"tcp:127.0.0.1:{port}", 1, 191)
+        link.start(asyncio.get_running_loop(), lambda m, t: got.append(m.get_type()))
+        try:
+            await asyncio.wait_for(server_ready.wait(), 2.0)
+            data = _autopilot_heartbeat(mav.MAVLink(None, 1, 1)) * 3
+            for i in range(0, len(data), 5):  # a stream: frames cut at any byte
+                writers[0].write(data[i:i + 5])
+                await writers[0].drain()
+            await _until(lambda: len(got) == 3)
+            return got
+        finally:
+            link.close()
+            server.close()
+
+    assert asyncio.run(main()) == ["HEARTBEAT"] * 3
+
+
+def test_link_is_built_from_the_config():
+    cfg = parse_config({"mavlink": {"endpoint": "udpout:127.0.0.1:14550", "max_peers": 4}})
+    link = MavlinkLink.from_config(cfg.mavlink)
+    assert link.endpoint.kind == "udpout" and link.peers.cap == 4
