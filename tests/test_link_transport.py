@@ -304,3 +304,27 @@ def test_link_is_built_from_the_config():
     cfg = parse_config({"mavlink": {"endpoint": "udpout:127.0.0.1:14550", "max_peers": 4}})
     link = MavlinkLink.from_config(cfg.mavlink)
     assert link.endpoint.kind == "udpout" and link.peers.cap == 4
+
+
+def _from_autopilot(*msgs: mav.MAVLink_message) -> list[mav.MAVLink_message]:
+    """Messages as the link delivers them: packed by the autopilot (1, 1), parsed back."""
+    packer, parser = mav.MAVLink(None, srcSystem=1, srcComponent=1), mav.MAVLink(None)
+    return [parser.parse_char(m.pack(packer)) for m in msgs]
+
+
+@pytest.mark.xfail(strict=True, raises=ValueError,
+                   reason="fuzz_mavlink reproducer for companion/link/ego.py (helper h6): an "
+                          "out-of-range HOME_POSITION latitude raises ValueError from "
+                          "LocalFrame in EgoTracker.on_message instead of being counted and "
+                          "dropped (issue 12 'the link' item 7); flip once h6's fix is merged")
+def test_fuzz_reproducer_home_position_latitude_out_of_range():
+    from companion.core import CompanionCore
+
+    core = CompanionCore(parse_config({"sensors": [{"id": "lw20", "kind": "laser"}]}))
+    heartbeat, home = _from_autopilot(
+        mav.MAVLink_heartbeat_message(mav.MAV_TYPE_FIXED_WING, mav.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                                      1, 10, mav.MAV_STATE_ACTIVE, 3),
+        mav.MAVLink_home_position_message(1_414_503_456, 0, 0, 0, 0, 0, [1, 0, 0, 0], 0, 0, 0))
+    core.on_message(heartbeat, 0.0)
+    core.on_message(home, 0.1)  # 141.45°: must be dropped (counted), not raise
+    assert core.ego.frame is None

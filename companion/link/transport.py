@@ -145,7 +145,7 @@ class _Datagrams(asyncio.DatagramProtocol):
         self.link = link
 
     def datagram_received(self, data: bytes, addr: Any) -> None:
-        self.link._received(data, (addr[0], addr[1]))
+        self.link.received(data, (addr[0], addr[1]))
 
     def error_received(self, exc: Exception) -> None:  # ICMP unreachable on udpout
         self.link.send_errors += 1
@@ -159,7 +159,7 @@ class _Stream(asyncio.Protocol):
         self.link = link
 
     def data_received(self, data: bytes) -> None:
-        self.link._received(data, None)
+        self.link.received(data, None)
 
     def connection_lost(self, exc: Exception | None) -> None:
         self.link._lost(exc)
@@ -203,7 +203,7 @@ class MavlinkLink:
         self._transport: asyncio.BaseTransport | None = None
         self._lost_future: asyncio.Future[None] | None = None
         self._task: asyncio.Task[None] | None = None
-        self._deliver: Deliver = lambda msg, t: None
+        self.deliver: Deliver = lambda msg, t: None  # set by start()
 
     @classmethod
     def from_config(cls, mc: MavlinkConfig,
@@ -217,7 +217,7 @@ class MavlinkLink:
     # ------------------------------------------------------------------ lifecycle
 
     def start(self, loop: asyncio.AbstractEventLoop, deliver: Deliver) -> None:
-        self._deliver = deliver
+        self.deliver = deliver
         self._task = loop.create_task(self._keep_open(loop), name="mavlink-link")
 
     def close(self) -> None:
@@ -279,7 +279,9 @@ class MavlinkLink:
 
     # ------------------------------------------------------------------ receive
 
-    def _received(self, data: bytes, addr: Address | None) -> None:
+    def received(self, data: bytes, addr: Address | None) -> None:
+        """Bytes from the transport (``addr``: the UDP source; None on a stream). Also the
+        entry of ``benchmarks/fuzz_mavlink.py``, which feeds frames without a socket."""
         t = time.monotonic()
         for msg in self.mav.parse_buffer(data) or []:
             self._frame(msg, addr, t)
@@ -310,7 +312,7 @@ class MavlinkLink:
         if addr is not None:
             self.peers.heard(addr)
         try:
-            self._deliver(msg, t)
+            self.deliver(msg, t)
             if addr is not None and self.is_autopilot(msg):
                 self.peers.pin(addr)
         except Exception as exc:  # a handler bug must not stop the link
