@@ -61,5 +61,6 @@ def test_app_links_up_downloads_the_mission_and_tracks_ego_over_udp():
     assert health["ego_age_s"] < 0.5
     assert app.core.path is not None and app.core.path.seqs == (1, 2)
     assert link.sent > 5 and link.blocked == 0
+    assert health["link"]["state"] == "open" and health["link"]["bad_frames"] == 0
     # our 10 Hz position request reached the autopilot (default is 5 Hz)
     assert health["acks_accepted"] >= 2

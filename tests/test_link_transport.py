@@ -213,22 +213,16 @@ def test_unknown_or_malformed_endpoints_are_config_errors_naming_the_key(text):
     assert exc.value.key == "mavlink.endpoint"
 
 
-def test_companion_run_refuses_an_unknown_scheme_in_one_line(tmp_path: Path):
-    import subprocess
-    import sys
+def test_companion_run_refuses_an_unknown_scheme_in_one_line(tmp_path: Path, capsys):
+    from companion.cli import main
 
     cfg = tmp_path / "c.yaml"
     cfg.write_text("mavlink: {endpoint: 'mqtt:broker:1883'}\n"
                    "sensors: [{id: lw20, kind: laser, transport: {kind: serial, "
                    "port: /dev/null}}]\n")
-    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parent.parent)}
-    run = f"from companion.cli import main; raise SystemExit(main(['run', '--config', '{cfg}']))"
-    out = subprocess.run([sys.executable, "-c", run],
-                         capture_output=True, text=True, timeout=60, env=env)
-    assert out.returncode != 0
-    assert "Traceback" not in out.stderr
-    lines = [ln for ln in out.stderr.splitlines() if ln.strip()]
-    assert len(lines) == 1 and "mavlink.endpoint" in lines[0]
+    assert main(["run", "--config", str(cfg)]) == 2
+    lines = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+    assert len(lines) == 1 and "mavlink.endpoint" in lines[0] and "mqtt:" in lines[0]
 
 
 def test_a_serial_port_that_appears_later_is_opened(tmp_path: Path):
@@ -328,3 +322,50 @@ def test_fuzz_reproducer_home_position_latitude_out_of_range():
     core.on_message(heartbeat, 0.0)
     core.on_message(home, 0.1)  # 141.45°: must be dropped (counted), not raise
     assert core.ego.frame is None
+
+
+def test_a_serial_port_that_goes_away_is_reopened(tmp_path: Path):
+    """Unplugged (the pty's other end closed: EIO) -> waiting -> the port is back -> open."""
+    path = tmp_path / "ttyAP"
+    master, slave = os.openpty()
+    path.symlink_to(os.ttyname(slave))
+
+    async def main() -> tuple[list[str], MavlinkLink]:
+        link = MavlinkLink(f"{path},57600", 1, 191, retry_s=0.05)
+        link.start(asyncio.get_running_loop(), lambda m, t: None)
+        states = []
+        try:
+            await _until(lambda: link.state == "open")
+            states.append(link.state)
+            os.close(master)  # the device vanishes
+            os.close(slave)
+            path.unlink()
+            await _until(lambda: link.state == "waiting")
+            states.append(link.state)
+            master2, slave2 = os.openpty()
+            path.symlink_to(os.ttyname(slave2))
+            await _until(lambda: link.state == "open")
+            states.append(link.state)
+            os.write(master2, _autopilot_heartbeat(mav.MAVLink(None, 1, 1)))
+            await _until(lambda: link.frames_received == 1)
+            os.close(master2)
+            os.close(slave2)
+            return states, link
+        finally:
+            link.close()
+
+    states, link = asyncio.run(main())
+    assert states == ["open", "waiting", "open"]
+    assert link.reconnects == 1
+
+
+def test_the_app_health_line_carries_the_link_counters():
+    from companion.app import CompanionApp
+
+    cfg = parse_config({"sensors": [{"id": "lw20", "kind": "laser"}]})
+    app = CompanionApp(cfg, drivers={})
+    assert "link" not in app.health(0.0)  # no link before run()
+    app.link = MavlinkLink.from_config(cfg.mavlink)
+    link = app.health(0.0)["link"]
+    assert {"state", "frames_received", "bad_frames", "sent", "blocked",
+            "peers_evicted"} <= set(link)
