@@ -369,3 +369,32 @@ def test_the_app_health_line_carries_the_link_counters():
     link = app.health(0.0)["link"]
     assert {"state", "frames_received", "bad_frames", "sent", "blocked",
             "peers_evicted"} <= set(link)
+
+
+def test_received_bytes_are_counted_by_what_they_are():
+    link = MavlinkLink("udpin:127.0.0.1:14560", 1, 191)
+    got: list[str] = []
+
+    def deliver(msg: mav.MAVLink_message, t: float) -> None:
+        got.append(msg.get_type())
+        if msg.get_type() == "ATTITUDE":
+            raise ZeroDivisionError("a handler bug")
+
+    link.deliver = deliver
+    packer = mav.MAVLink(None, srcSystem=1, srcComponent=1)
+    good = _autopilot_heartbeat(packer)
+    peer = ("10.0.0.9", 5000)
+    link.received(b"\x00\x01garbage", peer)  # no MAVLink marker
+    corrupt = bytearray(good)
+    corrupt[-1] ^= 0xFF
+    link.received(bytes(corrupt), peer)  # CRC error
+    unknown = bytearray(mav.MAVLink_heartbeat_message(1, 3, 0, 0, 0, 3).pack(packer))
+    unknown[7] = 0xEE  # a message id outside the dialect
+    link.received(bytes(unknown), peer)
+    link.received(good[:-3], peer)  # truncated: the datagram ends inside the frame
+    attitude = mav.MAVLink_attitude_message(0, 0, 0, 0, 0, 0, 0).pack(packer)
+    link.received(good + attitude + _autopilot_heartbeat(packer), peer)  # three in one
+    assert link.bad_frames == 3 and link.unknown_frames == 1
+    assert got == ["HEARTBEAT", "ATTITUDE", "HEARTBEAT"]  # the handler's error did not stop it
+    assert link.frames_received == 3 and link.handler_errors == 1
+    assert link.peers.targets() == (peer,)  # the autopilot's heartbeat pinned its address
