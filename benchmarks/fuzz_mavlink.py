@@ -57,9 +57,10 @@ from companion.link.transport import MavlinkLink  # noqa: E402
 from companion.measurement import Return  # noqa: E402
 
 AUTOPILOT = (1, 1)
+HOME_AFTER_S = 5.0  # no home before a GPS fix: the fuzz meets a companion without an origin
 HOME = (38.7369, -9.1395)
 SPEED_MPS = 15.0
-AUTOPILOT_SHARE = 0.1  # of the fuzz frames sent as the autopilot (the rest: random senders)
+AUTOPILOT_SHARE = 0.05  # of the fuzz frames sent as the autopilot (the rest: random senders)
 READ_IDS = (
     mav.MAVLINK_MSG_ID_HEARTBEAT, mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
     mav.MAVLINK_MSG_ID_ATTITUDE, mav.MAVLINK_MSG_ID_VFR_HUD, mav.MAVLINK_MSG_ID_MISSION_CURRENT,
@@ -67,6 +68,13 @@ READ_IDS = (
     mav.MAVLINK_MSG_ID_MISSION_ITEM_INT, mav.MAVLINK_MSG_ID_COMMAND_ACK,
     mav.MAVLINK_MSG_ID_SYS_STATUS, mav.MAVLINK_MSG_ID_STATUSTEXT, mav.MAVLINK_MSG_ID_PARAM_VALUE,
 )
+# During an encounter, frames spoofed as the autopilot carry no HEARTBEAT/COMMAND_ACK: a
+# spoofed mode or refusal ends the engagement by design (the pilot's choice), and the
+# point there is the steering under fuzzed telemetry (NaN positions while engaged ...).
+ENCOUNTER_IDS = tuple(i for i in READ_IDS if i not in (
+    mav.MAVLINK_MSG_ID_HEARTBEAT, mav.MAVLINK_MSG_ID_COMMAND_ACK))
+ENCOUNTER_S = 8.0  # of every CYCLE_S: the obstacle is seen in the first 3 s
+CYCLE_S = 20.0
 CONFIG_DOC = {
     "airframe": {"speed_mps": SPEED_MPS, "max_yaw_rate_dps": 20.0, "max_roll_deg": 45.0},
     "sensors": [{"id": "lw20", "kind": "laser", "range_m": 100.0}],
@@ -99,13 +107,23 @@ def _field_value(rng: random.Random, name: str, ftype: str, length: int) -> obje
     return lo if r < 0.15 else hi if r < 0.3 else 0 if r < 0.4 else rng.randint(lo, hi)
 
 
+_SPECS: dict[int, tuple[type, tuple[tuple[str, str, int], ...]]] = {}
+
+
+def _spec(msgid: int) -> tuple[type, tuple[tuple[str, str, int], ...]]:
+    """The message class and its (name, type, array length) in constructor order, cached."""
+    if msgid not in _SPECS:
+        cls = mav.mavlink_map[msgid]
+        lengths = dict(zip(cls.ordered_fieldnames, cls.array_lengths, strict=True))  # wire order
+        _SPECS[msgid] = cls, tuple((n, t, lengths[n]) for n, t in
+                                   zip(cls.fieldnames, cls.fieldtypes, strict=True))
+    return _SPECS[msgid]
+
+
 def typed_frame(rng: random.Random, packer: mav.MAVLink, msgid: int) -> bytes:
     """A message of ``msgid`` with adversarial field values, packed (valid CRC)."""
-    cls = mav.mavlink_map[msgid]
-    lengths = dict(zip(cls.ordered_fieldnames, cls.array_lengths, strict=True))  # wire order
-    values = [_field_value(rng, n, t, lengths[n])
-              for n, t in zip(cls.fieldnames, cls.fieldtypes, strict=True)]
-    return cls(*values).pack(packer)
+    cls, fields = _spec(msgid)
+    return cls(*[_field_value(rng, n, t, k) for n, t, k in fields]).pack(packer)
 
 
 def raw_frame(rng: random.Random, sysid: int, compid: int, seq: int, msgid: int) -> bytes:
@@ -208,15 +226,16 @@ class ScriptedAutopilot:
                 boot_ms, deg_to_deg_e7(lat), deg_to_deg_e7(lon), 100_000, 100_000,
                 int(SPEED_MPS * 100), 0, 0, 0),
             mav.MAVLink_attitude_message(boot_ms, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)]
-        if period % 10 == 0:
+        if period % 10 == 1:  # from the first period: the real autopilot is heard first
             out += [
                 mav.MAVLink_heartbeat_message(mav.MAV_TYPE_FIXED_WING,
                                               mav.MAV_AUTOPILOT_ARDUPILOTMEGA, 1, self.mode,
                                               mav.MAV_STATE_ACTIVE, 3),
-                mav.MAVLink_mission_current_message(1, len(self.items) - 1, 0, 0),
-                mav.MAVLink_home_position_message(
+                mav.MAVLink_mission_current_message(1, len(self.items) - 1, 0, 0)]
+            if t >= HOME_AFTER_S:
+                out.append(mav.MAVLink_home_position_message(
                     deg_to_deg_e7(HOME[0]), deg_to_deg_e7(HOME[1]), 0, 0, 0, 0,
-                    [1, 0, 0, 0], 0, 0, 0)]
+                    [1, 0, 0, 0], 0, 0, 0))
         return out
 
 
@@ -230,7 +249,8 @@ def run(frames: int, seed: int, frames_per_step: int) -> dict[str, object]:
     link = MavlinkLink("udpin:127.0.0.1:14560", cfg.mavlink.source_system,
                        cfg.mavlink.source_component)
     period = 1.0 / cfg.mavlink.guidance_rate_hz
-    counts = {"crashes": 0, "unsafe_commands": 0, "outgoing": 0, "engaged_steps": 0}
+    counts = {"crashes": 0, "unsafe_commands": 0, "outgoing": 0, "engaged_steps": 0,
+              "frames_while_engaged": 0}
     examples: list[str] = []
     reasons: dict[str, int] = {}
     replies: list[mav.MAVLink_message] = []
@@ -270,18 +290,21 @@ def run(frames: int, seed: int, frames_per_step: int) -> dict[str, object]:
         clock["t"] = step_n * period
         for msg in autopilot.telemetry(clock["t"], step_n):
             link.received(msg.pack(autopilot.packer), ("127.0.0.1", 14550))
-        # a standing obstacle ahead for 3 s of every 20 s: 60 m closing at the airspeed
-        tau = clock["t"] % 20.0
+        # a standing obstacle ahead for 3 s of every cycle: 60 m closing at the airspeed
+        tau = clock["t"] % CYCLE_S
         core.on_measurement(Return("lw20", clock["t"], 60.0 - SPEED_MPS * tau if tau < 3.0
                                    else None, sigma_range_m=0.07), clock["t"])
+        engaged = core.phase.value == "engaged"
         for _ in range(min(frames_per_step, frames - fed)):
             fed += 1
+            counts["frames_while_engaged"] += engaged
             src = (AUTOPILOT if rng.random() < AUTOPILOT_SHARE
                    else (rng.randrange(256), rng.randrange(256)))
             packer = packers.get(src)
             if packer is None:
                 packer = packers[src] = mav.MAVLink(None, srcSystem=src[0], srcComponent=src[1])
-            msgid = rng.choice(READ_IDS)
+            msgid = rng.choice(ENCOUNTER_IDS if src == AUTOPILOT and tau < ENCOUNTER_S
+                               else READ_IDS)
             r = rng.random()
             if r < 0.4:
                 kinds["typed"] += 1
@@ -313,6 +336,7 @@ def run(frames: int, seed: int, frames_per_step: int) -> dict[str, object]:
         "unsafe_commands": counts["unsafe_commands"], "unsafe_reasons": reasons,
         "frames_per_s": round(fed / elapsed), "elapsed_s": round(elapsed, 1),
         "steps": step_n, "engaged_steps": counts["engaged_steps"],
+        "frames_while_engaged": counts["frames_while_engaged"],
         "engagements": core.counts["engagements"], "outgoing": counts["outgoing"],
         "link_frames_received": h["frames_received"], "link_bad_frames": h["bad_frames"],
         "link_handler_errors": h["handler_errors"], "link_peers": h["peers"],
