@@ -22,14 +22,9 @@ from companion.config import SigningConfig, dump_config, parse_config
 from companion.errors import ConfigError
 from companion.link.signing import key_from_bytes, load_key, signing_state, signing_timestamp
 from companion.link.transport import MavlinkLink
+from tests.test_link_transport import free_udp_port, wait_until
 
 KEY = hashlib.sha256(b"companion test key").digest()
-
-
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _key_file(tmp_path: Path, content: bytes) -> str:
@@ -51,16 +46,8 @@ def _packer(key: bytes | None, sysid: int = 1, link_id: int = 0) -> mav.MAVLink:
     return p
 
 
-async def _until(cond, timeout: float = 2.0) -> None:
-    end = time.monotonic() + timeout
-    while not cond():
-        if time.monotonic() > end:
-            raise AssertionError("condition not met in time")
-        await asyncio.sleep(0.005)
-
-
 def _run_link(tmp_path: Path, accept_unsigned: bool, scenario) -> tuple[MavlinkLink, list]:
-    port = _free_port()
+    port = free_udp_port()
     state = signing_state(SigningConfig(_key_file(tmp_path, KEY.hex().encode() + b"\n"),
                                         link_id=7, accept_unsigned=accept_unsigned))
 
@@ -69,7 +56,7 @@ def _run_link(tmp_path: Path, accept_unsigned: bool, scenario) -> tuple[MavlinkL
         got: list[mav.MAVLink_message] = []
         link.start(asyncio.get_running_loop(), lambda m, t: got.append(m))
         try:
-            await _until(lambda: link.state == "open")
+            await wait_until(lambda: link.state == "open")
             await scenario(link, port, got)
             return link, got
         finally:
@@ -92,7 +79,7 @@ def test_a_signed_peer_is_heard_and_answered_signed_others_are_rejected(tmp_path
                            allow_unsigned_callback=lambda _m, _id: False)
         try:
             peer.mav.send(_heartbeat())
-            await _until(lambda: len(got) == 1)
+            await wait_until(lambda: len(got) == 1)
             link.send(mav.MAVLink_heartbeat_message(mav.MAV_TYPE_ONBOARD_CONTROLLER,
                                                     mav.MAV_AUTOPILOT_INVALID, 0, 0, 4, 3))
             reply = await asyncio.to_thread(peer.recv_match, type="HEARTBEAT", blocking=True,
@@ -104,7 +91,7 @@ def test_a_signed_peer_is_heard_and_answered_signed_others_are_rejected(tmp_path
                 signed = _heartbeat().pack(_packer(KEY, link_id=4))
                 s.sendto(signed, ("127.0.0.1", port))
                 s.sendto(signed, ("127.0.0.1", port))  # a replay: its timestamp is not newer
-            await _until(lambda: link.unsigned_rejected + link.bad_signature >= 3)
+            await wait_until(lambda: link.unsigned_rejected + link.bad_signature >= 3)
             await asyncio.sleep(0.05)
         finally:
             peer.close()
@@ -125,7 +112,7 @@ def test_unsigned_frames_are_accepted_only_when_configured(tmp_path: Path):
     async def scenario(link: MavlinkLink, port: int, got: list) -> None:
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
             s.sendto(_heartbeat().pack(_packer(None)), ("127.0.0.1", port))
-        await _until(lambda: len(got) == 1)
+        await wait_until(lambda: len(got) == 1)
 
     link, got = _run_link(tmp_path, True, scenario)
     assert not got[0].get_signed() and link.unsigned_rejected == 0

@@ -29,7 +29,7 @@ from companion.link.transport import MavlinkLink, PeerTable, parse_endpoint
 JUNK_SENDERS = 3000
 
 
-def _free_port() -> int:
+def free_udp_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
@@ -52,7 +52,7 @@ def _flood(port: int, n: int) -> None:
             s.sendto(b"\xfd", ("127.0.0.1", port))
 
 
-async def _until(cond, timeout: float = 2.0) -> None:
+async def wait_until(cond, timeout: float = 2.0) -> None:
     end = time.monotonic() + timeout
     while not cond():
         if time.monotonic() > end:
@@ -61,7 +61,7 @@ async def _until(cond, timeout: float = 2.0) -> None:
 
 
 def test_one_byte_datagrams_from_new_ports_neither_crash_nor_slow_the_link():
-    port = _free_port()
+    port = free_udp_port()
 
     async def main() -> tuple[float, float, MavlinkLink, int]:
         loop = asyncio.get_running_loop()
@@ -73,9 +73,9 @@ def test_one_byte_datagrams_from_new_ports_neither_crash_nor_slow_the_link():
         autopilot.setblocking(False)
         packer = mav.MAVLink(None, srcSystem=1, srcComponent=1)
         try:
-            await _until(lambda: link.state == "open")
+            await wait_until(lambda: link.state == "open")
             autopilot.sendto(_autopilot_heartbeat(packer), ("127.0.0.1", port))
-            await _until(lambda: got)
+            await wait_until(lambda: got)
             flooder = threading.Thread(target=_flood, args=(port, JUNK_SENDERS))
             flooder.start()
             during = []
@@ -133,7 +133,7 @@ def test_peer_table_pins_the_autopilot_and_evicts_the_oldest_peer():
 
 
 def test_the_link_answers_only_the_autopilot_once_it_is_known():
-    port = _free_port()
+    port = free_udp_port()
 
     async def main() -> tuple[int, int]:
         loop = asyncio.get_running_loop()
@@ -148,13 +148,13 @@ def test_the_link_answers_only_the_autopilot_once_it_is_known():
             socks.append(s)
         autopilot, gcs = socks
         try:
-            await _until(lambda: link.state == "open")
+            await wait_until(lambda: link.state == "open")
             gcs.sendto(mav.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3).pack(
                 mav.MAVLink(None, 255, 190)), ("127.0.0.1", port))
-            await _until(lambda: link.frames_received == 1)
+            await wait_until(lambda: link.frames_received == 1)
             link.send(_heartbeat())  # only the GCS known: it is answered
             autopilot.sendto(_autopilot_heartbeat(mav.MAVLink(None, 1, 1)), ("127.0.0.1", port))
-            await _until(lambda: link.frames_received == 2)
+            await wait_until(lambda: link.frames_received == 2)
             link.send(_heartbeat())  # the autopilot known: only it is answered
             await asyncio.sleep(0.1)
             counts = []
@@ -176,9 +176,9 @@ def test_the_link_answers_only_the_autopilot_once_it_is_known():
 
 def test_nonfinite_messages_are_blocked_and_counted():
     async def main() -> MavlinkLink:
-        link = MavlinkLink(f"udpout:127.0.0.1:{_free_port()}", 1, 191)
+        link = MavlinkLink(f"udpout:127.0.0.1:{free_udp_port()}", 1, 191)
         link.start(asyncio.get_running_loop(), lambda m, t: None)
-        await _until(lambda: link.state == "open")
+        await wait_until(lambda: link.state == "open")
         link.send(mav.MAVLink_command_int_message(1, 1, 0, 43002, 0, 0, 0, float("nan"), 5.0,
                                                   0, 0, 0, 0))
         link.send(_heartbeat())
@@ -241,10 +241,10 @@ def test_a_serial_port_that_appears_later_is_opened(tmp_path: Path):
             states.append(link.state)
             failures = link.open_failures
             path.symlink_to(os.ttyname(slave))
-            await _until(lambda: link.state == "open")
+            await wait_until(lambda: link.state == "open")
             states.append(link.state)
             os.write(master, _autopilot_heartbeat(mav.MAVLink(None, 1, 1)))
-            await _until(lambda: got)
+            await wait_until(lambda: got)
             link.send(_heartbeat())
             await asyncio.sleep(0.05)
             reply = mav.MAVLink(None)
@@ -285,7 +285,7 @@ def test_tcp_stream_frames_split_anywhere_are_parsed():
             for i in range(0, len(data), 5):  # a stream: frames cut at any byte
                 writers[0].write(data[i:i + 5])
                 await writers[0].drain()
-            await _until(lambda: len(got) == 3)
+            await wait_until(lambda: len(got) == 3)
             return got
         finally:
             link.close()
@@ -335,19 +335,19 @@ def test_a_serial_port_that_goes_away_is_reopened(tmp_path: Path):
         link.start(asyncio.get_running_loop(), lambda m, t: None)
         states = []
         try:
-            await _until(lambda: link.state == "open")
+            await wait_until(lambda: link.state == "open")
             states.append(link.state)
             os.close(master)  # the device vanishes
             os.close(slave)
             path.unlink()
-            await _until(lambda: link.state == "waiting")
+            await wait_until(lambda: link.state == "waiting")
             states.append(link.state)
             master2, slave2 = os.openpty()
             path.symlink_to(os.ttyname(slave2))
-            await _until(lambda: link.state == "open")
+            await wait_until(lambda: link.state == "open")
             states.append(link.state)
             os.write(master2, _autopilot_heartbeat(mav.MAVLink(None, 1, 1)))
-            await _until(lambda: link.frames_received == 1)
+            await wait_until(lambda: link.frames_received == 1)
             os.close(master2)
             os.close(slave2)
             return states, link
