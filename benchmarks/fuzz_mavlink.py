@@ -75,6 +75,7 @@ ENCOUNTER_IDS = tuple(i for i in READ_IDS if i not in (
     mav.MAVLINK_MSG_ID_HEARTBEAT, mav.MAVLINK_MSG_ID_COMMAND_ACK))
 ENCOUNTER_S = 8.0  # of every CYCLE_S: the obstacle is seen in the first 3 s
 CYCLE_S = 20.0
+RECENT = 1024
 CONFIG_DOC = {
     "airframe": {"speed_mps": SPEED_MPS, "max_yaw_rate_dps": 20.0, "max_roll_deg": 45.0},
     "sensors": [{"id": "lw20", "kind": "laser", "range_m": 100.0}],
@@ -283,6 +284,7 @@ def run(frames: int, seed: int, frames_per_step: int) -> dict[str, object]:
 
     packers: dict[tuple[int, int], mav.MAVLink] = {}
     kinds = {"typed": 0, "raw": 0, "mutated": 0}
+    recent: list[bytes] = []  # the last RECENT typed frames: the mutation seeds
     fed, step_n = 0, 0
     t0 = time.perf_counter()
     while fed < frames:
@@ -306,15 +308,19 @@ def run(frames: int, seed: int, frames_per_step: int) -> dict[str, object]:
             msgid = rng.choice(ENCOUNTER_IDS if src == AUTOPILOT and tau < ENCOUNTER_S
                                else READ_IDS)
             r = rng.random()
-            if r < 0.4:
+            if r < 0.4 or not recent:
                 kinds["typed"] += 1
                 data = typed_frame(rng, packer, msgid)
+                if len(recent) < RECENT:
+                    recent.append(data)
+                else:
+                    recent[fed % RECENT] = data
             elif r < 0.7:
                 kinds["raw"] += 1
                 data = raw_frame(rng, src[0], src[1], fed, msgid)
-            else:
+            else:  # a recent typed frame, mutated (packing a fresh one costs 5x the mutation)
                 kinds["mutated"] += 1
-                data = mutate(rng, typed_frame(rng, packer, msgid))
+                data = mutate(rng, rng.choice(recent))
             addr = (f"10.0.0.{rng.randrange(256)}", rng.randrange(1, 65536))
             try:
                 link.received(data, addr)
