@@ -254,11 +254,14 @@ def run(frames: int, seed: int, frames_per_step: int) -> dict[str, object]:
               "frames_while_engaged": 0}
     examples: list[str] = []
     reasons: dict[str, int] = {}
+    crash_kinds: dict[str, int] = {}
     replies: list[mav.MAVLink_message] = []
     clock = {"t": 0.0}
 
     def crash(where: str, exc: BaseException) -> None:
         counts["crashes"] += 1
+        kind = f"{where}: {type(exc).__name__}"
+        crash_kinds[kind] = crash_kinds.get(kind, 0) + 1
         if len(examples) < 5:
             examples.append(f"{where}: {''.join(traceback.format_exception_only(exc)).strip()}"
                             f" at {traceback.extract_tb(exc.__traceback__)[-1].filename}:"
@@ -347,7 +350,7 @@ def run(frames: int, seed: int, frames_per_step: int) -> dict[str, object]:
         "link_frames_received": h["frames_received"], "link_bad_frames": h["bad_frames"],
         "link_handler_errors": h["handler_errors"], "link_peers": h["peers"],
         "link_peers_evicted": h["peers_evicted"], "seed": seed,
-        "crash_examples": examples,
+        "crash_kinds": crash_kinds, "crash_examples": examples,
     }
 
 

@@ -308,19 +308,21 @@ def _from_autopilot(*msgs: mav.MAVLink_message) -> list[mav.MAVLink_message]:
 
 @pytest.mark.xfail(strict=True, raises=ValueError,
                    reason="fuzz_mavlink reproducer for companion/link/ego.py (helper h6): an "
-                          "out-of-range HOME_POSITION latitude raises ValueError from "
+                          "out-of-range HOME_POSITION latitude/longitude raises ValueError from "
                           "LocalFrame in EgoTracker.on_message instead of being counted and "
                           "dropped (issue 12 'the link' item 7); flip once h6's fix is merged")
-def test_fuzz_reproducer_home_position_latitude_out_of_range():
+@pytest.mark.parametrize("lat_e7, lon_e7", [(1_414_503_456, 0), (-900_000_000, 0),
+                                            (384_000_000, 2_147_483_647)])
+def test_fuzz_reproducer_home_position_out_of_range(lat_e7: int, lon_e7: int):
     from companion.core import CompanionCore
 
     core = CompanionCore(parse_config({"sensors": [{"id": "lw20", "kind": "laser"}]}))
     heartbeat, home = _from_autopilot(
         mav.MAVLink_heartbeat_message(mav.MAV_TYPE_FIXED_WING, mav.MAV_AUTOPILOT_ARDUPILOTMEGA,
                                       1, 10, mav.MAV_STATE_ACTIVE, 3),
-        mav.MAVLink_home_position_message(1_414_503_456, 0, 0, 0, 0, 0, [1, 0, 0, 0], 0, 0, 0))
+        mav.MAVLink_home_position_message(lat_e7, lon_e7, 0, 0, 0, 0, [1, 0, 0, 0], 0, 0, 0))
     core.on_message(heartbeat, 0.0)
-    core.on_message(home, 0.1)  # 141.45°: must be dropped (counted), not raise
+    core.on_message(home, 0.1)  # 141.45° / -90° / lon 214.7°: dropped (counted), not raised
     assert core.ego.frame is None
 
 
