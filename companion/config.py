@@ -78,12 +78,14 @@ class Spec:
             return ", ".join(map(str, self.choices))
         if self.type == "str":
             return "a non-empty string"
+        if self.type == "bool":
+            return "true or false"
         if self.type == "other":
             return "a mapping"
         return f"[{self.key.lo:g}, {self.key.hi:g}]"
 
 
-_TYPES: dict[object, str] = {int: "int", float: "float", str: "str"}
+_TYPES: dict[object, str] = {int: "int", float: "float", str: "str", bool: "bool"}
 _SPECS: dict[type, tuple[Spec, ...]] = {}
 
 
@@ -283,6 +285,17 @@ class AvoidanceConfig:
 
 
 @dataclass(frozen=True)
+class SigningConfig:
+    """MAVLink 2 signing of the link (docs/companion.md "Signing")."""
+
+    key_file: str = key("the 32-byte secret key: raw bytes, 64 hex digits or a MAVProxy "
+                        "passphrase (docs/companion.md \"Signing\")")
+    link_id: int = key("this link's signing link id", 0, lo=0, hi=255)
+    accept_unsigned: bool = key("also accept unsigned frames (off: counted and dropped)",
+                                False)
+
+
+@dataclass(frozen=True)
 class MavlinkConfig:
     """The autopilot link of the companion (docs/companion.md)."""
 
@@ -317,6 +330,9 @@ class MavlinkConfig:
                                   1.0, unit="s", lo=0.05, hi=10.0)
     ack_timeout_s: float = key("a command without COMMAND_ACK after this counts as refused",
                                1.0, unit="s", lo=0.05, hi=10.0)
+    max_peers: int = key("udpin: UDP peers answered besides the autopilot (docs/companion.md "
+                         "\"Link\")", 8, lo=1, hi=1024)
+    signing: SigningConfig | None = key("MAVLink 2 signing; absent: off", None)  # noqa: RUF009
 
 
 @dataclass(frozen=True)
@@ -367,6 +383,10 @@ def _value(name: str, s: Spec, value: object) -> Any:
         return value
     if s.type == "str":
         if not isinstance(value, str) or not value:
+            raise ConfigError(name, value, s.allowed)
+        return value
+    if s.type == "bool":
+        if not isinstance(value, bool):
             raise ConfigError(name, value, s.allowed)
         return value
     assert s.key.lo is not None and s.key.hi is not None, f"{s.attr} declares no bounds"
@@ -464,7 +484,11 @@ def _sensor(key: str, raw: object, seen: set[str]) -> SensorConfig:
 
 def _section(prefix: str, raw: object, cls: type) -> Any:
     """One section, then the rules between its keys (a key's own range is declared)."""
-    obj = cls(**_kwargs(prefix, _mapping(prefix, raw), spec(cls)))
+    data = _mapping(prefix, raw)
+    kwargs = _kwargs(prefix, data, spec(cls))
+    if cls is MavlinkConfig and data.get("signing") is not None:
+        kwargs["signing"] = _section(f"{prefix}.signing", data["signing"], SigningConfig)
+    obj = cls(**kwargs)
     if isinstance(obj, FusionConfig) and obj.confirm_m > obj.confirm_n:
         raise ConfigError("fusion.confirm_m", obj.confirm_m,
                           f"at most fusion.confirm_n = {obj.confirm_n}")
@@ -552,5 +576,8 @@ def dump_config(cfg: Config) -> dict[str, Any]:
         if s.transport is not None:
             d["transport"] = {"kind": transport_kind(s.transport), **_dump(s.transport)}
         sensors.append(d)
-    return {"airframe": _dump(cfg.airframe), "sensors": sensors,
-            **{name: _dump(getattr(cfg, name)) for name in SECTIONS if name != "airframe"}}
+    out = {"airframe": _dump(cfg.airframe), "sensors": sensors,
+           **{name: _dump(getattr(cfg, name)) for name in SECTIONS if name != "airframe"}}
+    if cfg.mavlink.signing is not None:
+        out["mavlink"]["signing"] = _dump(cfg.mavlink.signing)
+    return out

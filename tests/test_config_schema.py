@@ -134,7 +134,7 @@ def test_the_dump_holds_every_declared_key() -> None:
     out = dump_config(parse_config({"sensors": [{"kind": "lidar"}]}))
     for name, cls in SECTIONS.items():
         declared = {s.yaml for s in spec(cls)}
-        optional_unset = {"waypoint_radius_m", "autopilot_sysid"}
+        optional_unset = {"waypoint_radius_m", "autopilot_sysid", "signing"}
         assert set(out[name]) == declared - optional_unset, name
     assert set(out["sensors"][0]) == {"id", "kind", "mount_yaw_deg", "range_m", "fov_deg",
                                       "accuracy_m", "rate_hz", "angular_step_deg"}

@@ -142,6 +142,7 @@ def render() -> str:
     for name, cls in c.SECTIONS.items():
         if cls is not c.Airframe:
             lines += _table(name, cls, cls())
+    lines += _table("mavlink.signing", c.SigningConfig, None)
     lines += WHY.splitlines()
     return "\n".join(lines).rstrip() + "\n"
 
