@@ -576,8 +576,9 @@ def dump_config(cfg: Config) -> dict[str, Any]:
         if s.transport is not None:
             d["transport"] = {"kind": transport_kind(s.transport), **_dump(s.transport)}
         sensors.append(d)
-    out = {"airframe": _dump(cfg.airframe), "sensors": sensors,
-           **{name: _dump(getattr(cfg, name)) for name in SECTIONS if name != "airframe"}}
+    out: dict[str, Any] = {"airframe": _dump(cfg.airframe), "sensors": sensors,
+                           **{name: _dump(getattr(cfg, name)) for name in SECTIONS
+                              if name != "airframe"}}
     if cfg.mavlink.signing is not None:
         out["mavlink"]["signing"] = _dump(cfg.mavlink.signing)
     return out

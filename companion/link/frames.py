@@ -17,7 +17,7 @@ latched once and never moved in flight.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from companion.geometry import wrap_angle
 
@@ -86,6 +86,7 @@ class LocalFrame:
 
     lat0_deg: float
     lon0_deg: float
+    _m_per_deg: tuple[float, float] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.lat0_deg) and abs(self.lat0_deg) < 89.0):

@@ -260,6 +260,7 @@ class MavlinkLink:
 
     async def _open(self, loop: asyncio.AbstractEventLoop) -> asyncio.BaseTransport:
         ep = self.endpoint
+        tr: asyncio.BaseTransport
         if ep.kind == "udpin":
             tr, _ = await loop.create_datagram_endpoint(
                 lambda: _Datagrams(self), local_addr=(ep.address, ep.port))
