@@ -18,9 +18,9 @@ from companion.batch import EgoBatch, SensorFrameBatch
 from companion.config import Config, FusionConfig, SensorConfig
 from companion.fusion import kalman
 from companion.fusion.conversions import METHODS, polar_to_cartesian
-from companion.fusion.detections import frames_to_detections
+from companion.fusion.detections import DetectionPlanes, frames_to_detections
 from companion.fusion.lidar import extract_circles
-from companion.fusion.tracker import _associate, _gate, _Gated
+from companion.fusion.tracker import Detections, Gated, associate, gate
 
 
 def _greedy_oracle(d2, gated, sensor, n_sensors):
@@ -51,7 +51,7 @@ def test_association_equals_plain_greedy_including_ties(M, seed, lane_varying_se
     sensor = (rng.integers(0, S, (M, B)) if lane_varying_sensors
               else np.broadcast_to(rng.integers(0, S, (M, 1)), (M, B)).copy())
     k, i, b = np.nonzero(gated)
-    got = _associate(_Gated(k, i, b, d2[k, i, b]), sensor, S, K)
+    got = associate(Gated(k, i, b, d2[k, i, b]), sensor, S, K)
     np.testing.assert_array_equal(got, _greedy_oracle(d2, gated, sensor, S))
 
 
@@ -74,12 +74,15 @@ def test_sparse_gate_finds_exactly_the_dense_gate(M, seed):
     R = _spd(rng, (B, M), 0.5)
     active = rng.random((B, K)) < 0.8
     valid = rng.random((B, M)) < 0.8
-    planes = np.stack([z[..., 0].T, z[..., 1].T, R[..., 0, 0].T, R[..., 0, 1].T, R[..., 1, 0].T,
-                       R[..., 1, 1].T, np.full((M, B), np.nan)])
+    planes = DetectionPlanes(z[..., 0].T, z[..., 1].T, R[..., 0, 0].T, R[..., 0, 1].T,
+                             R[..., 1, 0].T, R[..., 1, 1].T, np.full((M, B), np.nan))
     X, Pp = kalman.as_planes(x, P)
-    g = _gate(X, Pp, active, planes, valid.T, chi2)
-    y, Sg = kalman.innovation(x[:, :, None], P[:, :, None], z[:, None], R[:, None])
-    d2 = kalman.mahalanobis2(y, Sg)  # (B, K, M)
+    g = gate(X, Pp, active, Detections(planes, valid.T, np.zeros((M, B), np.int64)), chi2)
+    # The dense statement: y = z − H x, S = H P Hᵀ + R and yᵀ S⁻¹ y for every pair.
+    xs, Ps, zs, Rs = x[:, :, None], P[:, :, None], z[:, None], R[:, None]  # (B, K, M, ...)
+    d2 = kalman.mahalanobis2_planes(zs[..., 0] - xs[..., 0], zs[..., 1] - xs[..., 2],
+                                    Ps[..., 0, 0] + Rs[..., 0, 0], Ps[..., 0, 2] + Rs[..., 0, 1],
+                                    Ps[..., 2, 0] + Rs[..., 1, 0], Ps[..., 2, 2] + Rs[..., 1, 1])
     dense = (d2 <= chi2) & active[:, :, None] & valid[:, None, :]
     got = np.zeros_like(dense)
     got[g.b, g.k, g.i] = True
@@ -144,8 +147,12 @@ def test_single_beam_laser_equals_the_lidar_one_point_cluster():
     assert np.isnan(det.diameter[~ok]).all()
 
 
-def test_masked_update_keeps_unmasked_entries_bit_for_bit_and_updates_the_rest():
-    rng = np.random.default_rng(5)
+@settings(max_examples=20, deadline=None)
+@given(st.floats(0.05, 0.95), st.integers(0, 2**32 - 1))
+def test_masked_update_keeps_unmasked_entries_bit_for_bit_and_updates_the_rest(share, seed):
+    """Both masked paths (zero gain over all entries, or gathering the few masked ones)
+    against the plain rule: the full update, taken where the mask is True."""
+    rng = np.random.default_rng(seed)
     shape = (20, 4)
     x, P = kalman.empty_state(shape)
     x[...] = rng.normal(0, 5, (*shape, 4))
@@ -153,13 +160,13 @@ def test_masked_update_keeps_unmasked_entries_bit_for_bit_and_updates_the_rest()
     P[...] = a @ np.swapaxes(a, -1, -2) + np.eye(4)
     z = rng.normal(0, 5, (*shape, 2))
     R = _spd(rng, shape, 0.5)
-    mask = rng.random(shape) < 0.5
+    m = kalman.Measurement(z[..., 0], z[..., 1], R[..., 0, 0], R[..., 0, 1], R[..., 1, 0],
+                           R[..., 1, 1])
+    mask = rng.random(shape) < share
     X, Pp = kalman.as_planes(x, P)
-    Xo, Po = kalman.update_planes(X, Pp, z[..., 0], z[..., 1], R[..., 0, 0], R[..., 0, 1],
-                                  R[..., 1, 0], R[..., 1, 1], mask)
-    xo, po = kalman.from_planes(Xo, Po)
+    xo, po = kalman.from_planes(*kalman.update_planes(X, Pp, m, mask))
     np.testing.assert_array_equal(xo[~mask], x[~mask])
     np.testing.assert_array_equal(po[~mask], P[~mask])
-    xu, pu = kalman.update(x, P, z, R)
+    xu, pu = kalman.from_planes(*kalman.update_planes(X, Pp, m, np.ones(shape, bool)))
     np.testing.assert_allclose(xo[mask], xu[mask], rtol=0, atol=1e-12)
     np.testing.assert_allclose(po[mask], pu[mask], rtol=0, atol=1e-12)

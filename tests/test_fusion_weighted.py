@@ -9,49 +9,49 @@ import pytest
 
 from companion.batch import EgoBatch
 from companion.config import Config, SensorConfig
-from companion.fusion.detections import DetectionBatch
+from companion.fusion.detections import DetectionBatch, DetectionPlanes
 from companion.fusion.tracker import init_tracker, tracker_step
-from companion.fusion.weighted import differential_weight, fuse, fusion_coefficients
+from companion.fusion.weighted import differential_weight_planes, fuse_planes, sensor_coefficients
 
 CFG = Config(sensors=(SensorConfig("l0", "laser"), SensorConfig("r0", "radar")))
 
 
 def test_large_spread_selects_the_lowest_weight():
-    a = fusion_coefficients(np.array([0.5, 4.0]), np.array([True, True]), tau=1.0)
+    a = sensor_coefficients(np.array([0.5, 4.0]), np.array([True, True]), tau=1.0)
     np.testing.assert_array_equal(a, [1.0, 0.0])
 
 
 def test_near_equal_weights_fuse_in_inverse_proportion():
-    a = fusion_coefficients(np.array([0.5, 1.0]), np.array([True, True]), tau=1.0)
+    a = sensor_coefficients(np.array([0.5, 1.0]), np.array([True, True]), tau=1.0)
     np.testing.assert_allclose(a, [2 / 3, 1 / 3], rtol=1e-5)
-    z = np.array([[0.0, 0.0], [3.0, 3.0]])
-    R = np.stack([np.eye(2), 4 * np.eye(2)])
-    zf, Rf, Df = fuse(z, R, np.array([2.0, np.nan]), a)
-    np.testing.assert_allclose(zf, [1.0, 1.0], rtol=1e-5)
-    np.testing.assert_allclose(Rf, (4 / 9 + 4 / 9) * np.eye(2), rtol=1e-5)  # Σ a² R
-    assert Df == 2.0  # only the sensor that measures size counts
+    # sensor 0 at (0, 0) with R = I, sensor 1 at (3, 3) with R = 4 I; only 0 sees size
+    m = DetectionPlanes(*(np.array(v) for v in ([0.0, 3.0], [0.0, 3.0], [1.0, 4.0], [0.0, 0.0],
+                                                [0.0, 0.0], [1.0, 4.0], [2.0, np.nan])))
+    f = fuse_planes(m, a)
+    np.testing.assert_allclose([f.z0, f.z1], [1.0, 1.0], rtol=1e-5)
+    np.testing.assert_allclose([f.r00, f.r01, f.r10, f.r11], [8 / 9, 0.0, 0.0, 8 / 9],
+                               rtol=1e-5)  # Σ a² R
+    assert f.diameter == 2.0  # only the sensor that measures size counts
 
 
 def test_absent_and_unjudged_sensors():
     # An absent sensor never counts, whatever its weight.
-    a = fusion_coefficients(np.array([9.0, 0.1]), np.array([True, False]), tau=1.0)
+    a = sensor_coefficients(np.array([9.0, 0.1]), np.array([True, False]), tau=1.0)
     np.testing.assert_array_equal(a, [1.0, 0.0])
     # A sensor without a weight yet stands aside while another one has one ...
-    a = fusion_coefficients(np.array([np.nan, 3.0]), np.array([True, True]), tau=1.0)
+    a = sensor_coefficients(np.array([np.nan, 3.0]), np.array([True, True]), tau=1.0)
     np.testing.assert_array_equal(a, [0.0, 1.0])
     # ... and if nobody has one, the present sensors are averaged.
-    a = fusion_coefficients(np.array([np.nan, np.nan]), np.array([True, True]), tau=1.0)
+    a = sensor_coefficients(np.array([np.nan, np.nan]), np.array([True, True]), tau=1.0)
     np.testing.assert_allclose(a, [0.5, 0.5])
-    assert not fusion_coefficients(np.array([1.0]), np.array([False]), 1.0).any()
+    assert not sensor_coefficients(np.array([1.0]), np.array([False]), 1.0).any()
 
 
 def test_differential_weight_is_zero_for_perfect_reference():
     # Static obstacle, aircraft at 10 m/s east: its relative position moves west 1 m in 0.1 s.
-    w = differential_weight(np.array([-1.0, 0.0]), np.array([-10.0, 0.0]), np.array(0.1),
-                            np.array(0.01), np.array(0.01), 0.3)
+    w = differential_weight_planes(-1.0, 0.0, -10.0, 0.0, 0.1, 0.01, 0.01, 0.3)
     assert w == 0.0
-    w = differential_weight(np.array([0.0, 0.0]), np.array([-10.0, 0.0]), np.array(0.1),
-                            np.array(0.01), np.array(0.01), 0.3)
+    w = differential_weight_planes(0.0, 0.0, -10.0, 0.0, 0.1, 0.01, 0.01, 0.3)
     assert w == pytest.approx(1.0 / np.sqrt(0.02 + 0.03**2))
 
 

@@ -13,12 +13,14 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
 from companion.batch import EgoBatch, SensorFrameBatch
 from companion.config import SENSOR_KINDS, Config
 from companion.fusion.conversions import polar_planes
+from companion.fusion.kalman import Measurement
 from companion.fusion.lidar import extract_circles
 
 
@@ -50,6 +52,25 @@ class DetectionBatch:
                                  f"got {np.shape(getattr(self, name))}")
         if self.looked is not None and np.shape(self.looked) != (B,):
             raise ValueError(f"DetectionBatch.looked must have shape ({B},)")
+
+
+class DetectionPlanes(NamedTuple):
+    """Detections as element planes of one shape: the position z, its covariance R and the
+    diameter (NaN = unknown). What the tracker gathers, scatters and fuses (one flat op
+    per plane); iterating gives the 7 planes in this order."""
+
+    z0: np.ndarray
+    z1: np.ndarray
+    r00: np.ndarray
+    r01: np.ndarray
+    r10: np.ndarray
+    r11: np.ndarray
+    diameter: np.ndarray
+
+    @property
+    def measurement(self) -> Measurement:
+        """The position part (z, R), what the Kalman update reads."""
+        return Measurement(*self[:6])
 
 
 def _check_frame(frame: SensorFrameBatch, B: int, n_sensors: int) -> None:

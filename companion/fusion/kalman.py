@@ -14,6 +14,8 @@ is the reference these functions are tested against.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 
 #: State indices observed by H = [[1, 0, 0, 0], [0, 0, 1, 0]].
@@ -82,19 +84,14 @@ def _combine(coeffs: np.ndarray, planes) -> np.ndarray:
     return np.zeros_like(planes(0)) if acc is None else acc
 
 
-def predict(x: np.ndarray, P: np.ndarray, F: np.ndarray,
-            Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """x⁻ = F x, P⁻ = F P Fᵀ + Q for x (..., 4), P (..., 4, 4); F, Q (4, 4)."""
-    return from_planes(*predict_planes(*as_planes(x, P), F, Q))
-
-
 def predict_planes(X: np.ndarray, P: np.ndarray, F: np.ndarray,
                    Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``predict`` on plane stacks X (4, ...), P (4, 4, ...); returns new plane stacks.
+    """x⁻ = F x, P⁻ = F P Fᵀ + Q on plane stacks X (4, ...), P (4, 4, ...); F, Q (4, 4).
 
-    Element by element, so the zero and unit entries of F (CV: 12 of 16) cost nothing.
-    P and Q are covariances: the upper triangle of F P Fᵀ + Q is computed (from P's upper
-    triangle) and mirrored, and (F P)[i, l] is only formed where that triangle needs it.
+    Returns new plane stacks. Element by element, so the zero and unit entries of F (CV:
+    12 of 16) cost nothing. P and Q are covariances: the upper triangle of F P Fᵀ + Q is
+    computed (from P's upper triangle) and mirrored, and (F P)[i, l] is only formed where
+    that triangle needs it.
     """
     Xo = np.empty(X.shape)
     Po = np.empty(P.shape)
@@ -118,39 +115,32 @@ def predict_planes(X: np.ndarray, P: np.ndarray, F: np.ndarray,
     return Xo, Po
 
 
-def innovation(x: np.ndarray, P: np.ndarray, z: np.ndarray,
-               R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """y = z − H x (..., 2) and S = H P Hᵀ + R (..., 2, 2); inputs broadcast."""
-    y0 = z[..., 0] - x[..., 0]
-    y1 = z[..., 1] - x[..., 2]
-    s00 = P[..., 0, 0] + R[..., 0, 0]
-    s01 = P[..., 0, 2] + R[..., 0, 1]
-    s10 = P[..., 2, 0] + R[..., 1, 0]
-    s11 = P[..., 2, 2] + R[..., 1, 1]
-    shape = np.broadcast_shapes(y0.shape, s00.shape)
-    n = len(shape)
-    y = np.moveaxis(np.empty((2, *shape)), 0, n)
-    S = np.moveaxis(np.empty((2, 2, *shape)), (0, 1), (n, n + 1))
-    y[..., 0], y[..., 1] = y0, y1
-    S[..., 0, 0], S[..., 0, 1], S[..., 1, 0], S[..., 1, 1] = s00, s01, s10, s11
-    return y, S
-
-
-def mahalanobis2(y: np.ndarray, S: np.ndarray) -> np.ndarray:
-    """yᵀ S⁻¹ y with the closed-form 2x2 inverse."""
-    return mahalanobis2_planes(y[..., 0], y[..., 1], S[..., 0, 0], S[..., 0, 1], S[..., 1, 0],
-                               S[..., 1, 1])
-
-
 def mahalanobis2_planes(y0, y1, s00, s01, s10, s11) -> np.ndarray:
-    """``mahalanobis2`` on element planes (any broadcasting shapes)."""
+    """yᵀ S⁻¹ y for an innovation y = (y0, y1), S = [[s00, s01], [s10, s11]] given as element
+    planes (any broadcasting shapes), with the closed-form 2x2 inverse."""
     det = s00 * s11 - s01 * s10
     return (s11 * y0 * y0 - (s01 + s10) * y0 * y1 + s00 * y1 * y1) / det
 
 
-def joseph_planes(X: np.ndarray, P: np.ndarray, z0, z1, r00, r01, r10, r11,
+class Measurement(NamedTuple):
+    """A world-frame position measurement z with its covariance R, as element planes.
+
+    Any broadcasting shapes (one plane per element instead of (..., 2) / (..., 2, 2)
+    stacks, so every use is a flat vector op). R need not be read as symmetric: r01 and
+    r10 are kept apart as given.
+    """
+
+    z0: np.ndarray
+    z1: np.ndarray
+    r00: np.ndarray
+    r01: np.ndarray
+    r10: np.ndarray
+    r11: np.ndarray
+
+
+def joseph_planes(X: np.ndarray, P: np.ndarray, m: Measurement,
                   mask: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """Joseph-form update on plane stacks X (4, ...), P (4, 4, ...) with z, R as planes.
+    """Joseph-form update on plane stacks X (4, ...), P (4, 4, ...) with the measurement ``m``.
 
     Returns new plane stacks. Every element is one flat vector op over all lanes and slots.
     P is a covariance, so only its upper triangle is read and the result's upper triangle
@@ -161,12 +151,12 @@ def joseph_planes(X: np.ndarray, P: np.ndarray, z0, z1, r00, r01, r10, r11,
     def p(i, j):
         return P[min(i, j), max(i, j)]
 
-    y0 = z0 - X[0]
-    y1 = z1 - X[2]
-    s00 = P[0, 0] + r00
-    s01 = P[0, 2] + r01
-    s10 = P[0, 2] + r10
-    s11 = P[2, 2] + r11
+    y0 = m.z0 - X[0]
+    y1 = m.z1 - X[2]
+    s00 = P[0, 0] + m.r00
+    s01 = P[0, 2] + m.r01
+    s10 = P[0, 2] + m.r10
+    s11 = P[2, 2] + m.r11
     det = s00 * s11 - s01 * s10
     i00, i01, i10, i11 = s11 / det, -s01 / det, -s10 / det, s00 / det
     if mask is not None:
@@ -191,51 +181,19 @@ def joseph_planes(X: np.ndarray, P: np.ndarray, z0, z1, r00, r01, r10, r11,
     return Xo, Po
 
 
-def _joseph(x, P, z, R):
-    """Joseph-form update on flat batches: x (..., 4), P (..., 4, 4), z (..., 2), R."""
-    X, Pp = as_planes(x, P)
-    return from_planes(*joseph_planes(X, Pp, z[..., 0], z[..., 1], R[..., 0, 0], R[..., 0, 1],
-                                      R[..., 1, 0], R[..., 1, 1]))
-
-def update(x: np.ndarray, P: np.ndarray, z: np.ndarray, R: np.ndarray,
-           mask: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """Joseph-form measurement update with H = [[1,0,0,0],[0,0,1,0]].
-
-    x (..., 4), P (..., 4, 4), z (..., 2), R (..., 2, 2). Where ``mask`` (...) is False the
-    state is returned unchanged (and z, R there are not used, so they may be NaN). Only the
-    masked entries are computed.
-    """
-    shape = x.shape[:-1]
-    if mask is None:
-        z = np.broadcast_to(z, (*shape, 2))
-        R = np.broadcast_to(R, (*shape, 2, 2))
-        return _joseph(x, P, z, R)
-    mask = np.broadcast_to(np.asarray(mask, dtype=bool), shape)
-    idx = np.nonzero(mask)
-    xo, Po = empty_state(shape)
-    xo[...] = x
-    Po[...] = P
-    if idx[0].size:
-        z = np.broadcast_to(z, (*shape, 2))
-        R = np.broadcast_to(R, (*shape, 2, 2))
-        xs, Ps = _joseph(x[idx], P[idx], z[idx], R[idx])
-        xo[idx] = xs
-        Po[idx] = Ps
-    return xo, Po
-
-
-def update_planes(X: np.ndarray, P: np.ndarray, z0, z1, r00, r01, r10, r11,
+def update_planes(X: np.ndarray, P: np.ndarray, m: Measurement,
                   mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Masked Joseph update on plane stacks; where ``mask`` is False X, P are kept exactly.
+    """The measurement update (Joseph form, H = [[1,0,0,0],[0,0,1,0]]) on plane stacks.
 
-    z, R planes have the mask's shape and only need to be finite where it is False. When
-    most entries are updated (the tracker's usual case) every entry is computed with a zero
-    gain where the mask is False; when few are, only those are gathered and computed.
+    Where ``mask`` is False X, P are kept exactly. The planes of ``m`` have the mask's
+    shape and only need to be finite where it is False. When most entries are updated
+    (the tracker's usual case) every entry is computed with a zero gain where the mask is
+    False; when few are, only those are gathered and computed.
     """
     idx = np.flatnonzero(mask)
     with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
         if 2 * idx.size > mask.size:
-            return joseph_planes(X, P, z0, z1, r00, r01, r10, r11, mask)
+            return joseph_planes(X, P, m, mask)
         Xo, Po = np.array(X), np.array(P)
         if idx.size:
             def sub(a):
@@ -244,7 +202,7 @@ def update_planes(X: np.ndarray, P: np.ndarray, z0, z1, r00, r01, r10, r11,
             Xj, Pj = joseph_planes(
                 np.stack([sub(X[i]) for i in range(4)]),
                 np.stack([np.stack([sub(P[i, j]) for j in range(4)]) for i in range(4)]),
-                *(sub(v) for v in (z0, z1, r00, r01, r10, r11)))
+                Measurement(*(sub(v) for v in m)))
             Xo.reshape(4, -1)[:, idx] = Xj
             Po.reshape(16, -1)[:, idx] = Pj.reshape(16, -1)
     return Xo, Po

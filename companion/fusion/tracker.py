@@ -1,13 +1,27 @@
 """Multi-target tracker over a batch of lanes: detections in, tracks out (math.md §1, (c)).
 
-Per step and lane: predict every track to ``t`` (constant velocity), gate each
-(track, detection) pair on its Mahalanobis distance (χ², cfg.fusion.gate_chi2), associate
-by greedy nearest neighbour (at most one detection per track and sensor, one track per
-detection; ties go to the lowest slot/column, so it is deterministic), combine the
-sensors' detections of one track with the weighted filter (``weighted.py``) or apply them
-one after another (``fusion_mode: sequential``), Joseph-update, filter the diameter
-(Eq. 1), start tentative tracks from detections no track explains, confirm M-of-N and
-delete tracks not updated for cfg.fusion.delete_after_s.
+``tracker_step`` composes named stages, as Stone Soup composes a tracker from a predictor,
+an updater, a data associator (with its hypothesiser's gate), a deleter and an initiator.
+Each stage is a small function of the working track state (``TrackPlanes``) and only its
+own configuration values:
+
+- predictor (``predict``): every track to ``t``, constant velocity, Q from
+  ``sigma_accel_mps2`` and ``process_noise``;
+- gater (``gate``): the (track, detection) pairs with Mahalanobis d² ≤ ``gate_chi2``;
+- associator (``associate``): greedy nearest neighbour on the gated pairs, at most one
+  detection per track and sensor and one track per detection; ties go to the lowest
+  slot/column, so it is deterministic;
+- updater (``update``): combines the sensors' detections of one track with the weighted
+  filter (``weighted.py``) or applies them one after another (``fusion_mode:
+  sequential``), Joseph-updates, filters the diameter (Eq. 1) and keeps the per-sensor
+  memory the weighted filter reads;
+- maintainer (``maintain``): confirms M-of-N and deletes tracks not updated for
+  ``delete_after_s`` or failing the M-of-N test;
+- initiator (``initiate``): starts tentative tracks from the candidate detections that
+  ``unexplained`` picks (those no track's gate explains).
+
+The associator and the candidate rule are the swap points for another association
+(e.g. a global assignment) or initiation rule: each takes and returns plain arrays.
 
 Capacity is fixed (K = cfg.fusion.max_tracks slots) so shapes never depend on the data.
 Loops run over sensors, slots or association rounds only (each a vector op over lanes);
@@ -22,9 +36,9 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from companion.batch import EgoBatch, TrackBatch
-from companion.config import Config
+from companion.config import Config, FusionConfig
 from companion.fusion import kalman
-from companion.fusion.detections import DetectionBatch
+from companion.fusion.detections import DetectionBatch, DetectionPlanes
 from companion.fusion.diameter import diameter_gain, filter_diameter
 from companion.fusion.weighted import (
     differential_weight_planes,
@@ -112,8 +126,106 @@ def _greedy_rounds(cost: np.ndarray) -> np.ndarray:
     return out
 
 
+@dataclass
+class TrackPlanes:
+    """The track state one step works on: a ``TrackerState``'s arrays as element planes.
+
+    ``X`` (4, B, K) and ``P`` (4, 4, B, K) are the planes of x and P; the per-sensor
+    memory is sensor-major, ``mem_z`` (2, S, B, K) and ``mem_var``, ``mem_t``, ``mem_w``
+    (S, B, K); the rest is (B, K) as in ``TrackerState`` (``next_id`` (B,)). A stage
+    replaces a field with a new array, or writes into one that an earlier stage of this
+    step made: the caller's state is never written.
+    """
+
+    X: np.ndarray
+    P: np.ndarray
+    active: np.ndarray
+    confirmed: np.ndarray
+    diameter: np.ndarray
+    known: np.ndarray
+    track_id: np.ndarray
+    last_update: np.ndarray
+    hits: np.ndarray
+    looks: np.ndarray
+    next_id: np.ndarray
+    mem_z: np.ndarray
+    mem_var: np.ndarray
+    mem_t: np.ndarray
+    mem_w: np.ndarray
+
+    @classmethod
+    def of(cls, state: TrackerState) -> TrackPlanes:
+        """Views of ``state`` (no copies)."""
+        tr = state.tracks
+        X, P = kalman.as_planes(tr.x, tr.P)
+        return cls(X=X, P=P, active=tr.active, confirmed=tr.confirmed, diameter=tr.diameter,
+                   known=state.diameter_known, track_id=tr.track_id,
+                   last_update=tr.last_update, hits=state.hits, looks=state.looks,
+                   next_id=state.next_id, mem_z=_sensor_major(state.mem_z),
+                   mem_var=_sensor_major(state.mem_var), mem_t=_sensor_major(state.mem_t),
+                   mem_w=_sensor_major(state.mem_w))
+
+    def state(self, prev: TrackerState, t: float, min_diameter_m: float) -> TrackerState:
+        """The ``TrackerState`` at time ``t``; free slots get the default diameter."""
+        x, P = kalman.from_planes(self.X, self.P)
+        tracks = TrackBatch(x=x, P=P, active=self.active, confirmed=self.confirmed,
+                            diameter=np.where(self.active, self.diameter, min_diameter_m),
+                            track_id=self.track_id, last_update=self.last_update)
+        return replace(prev, tracks=tracks, t=t, hits=self.hits, looks=self.looks,
+                       diameter_known=self.known & self.active, next_id=self.next_id,
+                       mem_z=_lane_major(self.mem_z), mem_var=_lane_major(self.mem_var),
+                       mem_t=_lane_major(self.mem_t), mem_w=_lane_major(self.mem_w))
+
+
+#: The filler of a detection column that holds nothing: z = 0, R = I, no size (finite
+#: where the arithmetic needs it, so nothing warns).
+_FILLER = DetectionPlanes(0.0, 0.0, 1.0, 0.0, 0.0, 1.0, np.nan)
+
+
 @dataclass(frozen=True)
-class _Gated:
+class Detections:
+    """This step's detections as the stages read them: (Mc, B) planes, lanes last.
+
+    Only the Mc columns that hold a detection in some lane are kept (LIDAR frames have
+    many empty ones); ``valid`` marks the real ones, ``sensor`` their sensor index.
+    """
+
+    planes: DetectionPlanes
+    valid: np.ndarray
+    sensor: np.ndarray
+
+
+def detection_planes(det: DetectionBatch) -> Detections:
+    """The ``Detections`` of a ``DetectionBatch``: column-major with the lanes last, so
+    slices and reductions over slots and columns are flat vector ops; for plane-major
+    input (``frames_to_detections``) the planes are views.
+    """
+    valid, sensor = det.valid.T, det.sensor_index.T
+    cols = np.flatnonzero(valid.any(axis=1))
+    B = valid.shape[1]
+    if cols.size == 0:  # one filler column keeps the shapes uniform; nothing is valid
+        return Detections(DetectionPlanes(*(np.full((1, B), v) for v in _FILLER)),
+                          np.zeros((1, B), bool), np.full((1, B), -1, np.int64))
+    planes = [det.z[..., 0].T, det.z[..., 1].T, det.R[..., 0, 0].T, det.R[..., 0, 1].T,
+              det.R[..., 1, 0].T, det.R[..., 1, 1].T, det.diameter.T]
+    if cols.size < valid.shape[0]:
+        planes, valid, sensor = [p[cols] for p in planes], valid[cols], sensor[cols]
+    return Detections(DetectionPlanes(*(np.ascontiguousarray(p) for p in planes)), valid,
+                      sensor)
+
+
+def predict(X: np.ndarray, P: np.ndarray, dt: float, sigma_accel_mps2: float,
+            process_noise: str) -> tuple[np.ndarray, np.ndarray]:
+    """Predictor: the planes of every slot ``dt`` seconds on (constant velocity, Q of
+    ``kalman.process_noise``); ``dt = 0`` returns them as they are."""
+    if dt > 0.0:
+        return kalman.predict_planes(X, P, kalman.cv_transition(dt),
+                                     kalman.process_noise(dt, sigma_accel_mps2, process_noise))
+    return X, P
+
+
+@dataclass(frozen=True)
+class Gated:
     """The gated (slot, column, lane) pairs as flat lists, with their d² (few per lane)."""
 
     k: np.ndarray
@@ -122,9 +234,9 @@ class _Gated:
     d2: np.ndarray
 
 
-def _gate(X: np.ndarray, P: np.ndarray, active: np.ndarray, planes: list[np.ndarray],
-          valid: np.ndarray, chi2: float) -> _Gated:
-    """Every (active slot, valid column, lane) pair with Mahalanobis d² ≤ χ².
+def gate(X: np.ndarray, P: np.ndarray, active: np.ndarray, dets: Detections,
+         chi2: float) -> Gated:
+    """Gater: every (active slot, valid column, lane) pair with Mahalanobis d² ≤ χ².
 
     A Mahalanobis distance is at least each axis' own normalised square, d² ≥ y_a²/S_aa,
     so all K·M·B pairs are first screened with that per-axis test (a few cheap flat ops,
@@ -134,7 +246,8 @@ def _gate(X: np.ndarray, P: np.ndarray, active: np.ndarray, planes: list[np.ndar
     """
     B, K = active.shape
     margin = chi2 * (1.0 + 1e-9)
-    z0, z1, r00, r01, r10, r11 = planes[:6]
+    z0, z1, r00, r01, r10, r11, _ = dets.planes
+    valid = dets.valid
 
     def slot(a):  # (B, K) plane -> contiguous (K, 1, B): strided broadcasts are ~3x slower
         return np.ascontiguousarray(a.T)[:, None, :]
@@ -165,11 +278,12 @@ def _gate(X: np.ndarray, P: np.ndarray, active: np.ndarray, planes: list[np.ndar
             at_slot(P[0, 0]) + at_col(r00), at_slot(P[0, 2]) + at_col(r01),
             at_slot(P[2, 0]) + at_col(r10), at_slot(P[2, 2]) + at_col(r11))
         keep = np.flatnonzero(d2 <= chi2)
-    return _Gated(k[keep], i[keep], b[keep], d2[keep])
+    return Gated(k[keep], i[keep], b[keep], d2[keep])
 
 
-def _associate(g: _Gated, sensor: np.ndarray, n_sensors: int, K: int) -> np.ndarray:
-    """Greedy nearest neighbour per sensor on the gated pairs: (S, K, B) column or −1.
+def associate(g: Gated, sensor: np.ndarray, n_sensors: int, K: int) -> np.ndarray:
+    """Associator: greedy nearest neighbour per sensor on the gated pairs, (S, K, B) column
+    or −1 (``sensor`` (Mc, B) is each column's sensor index).
 
     Gates are tight, so most lanes have no slot with two gated detections of one sensor
     and no detection in two slots' gates; greedy then takes every gated pair, which is done
@@ -203,61 +317,64 @@ def _associate(g: _Gated, sensor: np.ndarray, n_sensors: int, K: int) -> np.ndar
     return assoc
 
 
-def _count_bits(v: np.ndarray) -> np.ndarray:
-    return np.bitwise_count(v).astype(np.int64)
+@dataclass(frozen=True)
+class Association:
+    """An (S, K, B) association as flat lists of its (sensor, lane, slot) entries.
 
-
-#: Rows of the tracker's stacked detection planes.
-_PLANES = ("z0", "z1", "r00", "r01", "r10", "r11", "diameter")
-_FILLER = (0.0, 0.0, 1.0, 0.0, 0.0, 1.0, np.nan)
-
-
-def _detection_planes(det: DetectionBatch):
-    """The 7 (Mc, B) planes of z, R, diameter plus valid, sensor (Mc, B), for the Mc columns
-    that hold a detection in some lane (LIDAR frames have many empty ones).
-
-    Column-major with the lanes last, so slices and reductions over slots and columns are
-    flat vector ops; for plane-major input (``frames_to_detections``) these are views.
+    Entries are few (about one per track), so the updater works on these, not on
+    (S, B, K): entry ``e`` (flat sensor-major (s, b, k) index), its sensor ``e_s``, flat
+    slot ``e_bk`` = b·K + k and lane ``e_b``, and ``src``, the flat index of its detection
+    (column·B + lane) in the (Mc, B) planes. ``has`` (S, B, K) marks the entries, ``count``
+    (B·K) counts them per slot and ``updated`` (B, K) marks the slots that have one.
     """
-    valid, sensor = det.valid.T, det.sensor_index.T
-    cols = np.flatnonzero(valid.any(axis=1))
-    B = valid.shape[1]
-    if cols.size == 0:  # one filler column keeps the shapes uniform; nothing is valid
-        planes = [np.full((1, B), v) for v in _FILLER]
-        return planes, np.zeros((1, B), bool), np.full((1, B), -1, np.int64)
-    planes = [det.z[..., 0].T, det.z[..., 1].T, det.R[..., 0, 0].T, det.R[..., 0, 1].T,
-              det.R[..., 1, 0].T, det.R[..., 1, 1].T, det.diameter.T]
-    if cols.size < valid.shape[0]:
-        planes, valid, sensor = [p[cols] for p in planes], valid[cols], sensor[cols]
-    return [np.ascontiguousarray(p) for p in planes], valid, sensor
+
+    has: np.ndarray
+    e: np.ndarray
+    e_s: np.ndarray
+    e_bk: np.ndarray
+    e_b: np.ndarray
+    src: np.ndarray
+    count: np.ndarray
+    updated: np.ndarray
+
+    @classmethod
+    def of(cls, assoc: np.ndarray) -> Association:
+        _, K, B = assoc.shape
+        has = np.ascontiguousarray((assoc >= 0).transpose(0, 2, 1))  # (S, B, K)
+        n = B * K
+        e = np.flatnonzero(has)
+        e_s, e_bk = np.divmod(e, n)
+        e_b = e_bk // K
+        count = np.bincount(e_bk, minlength=n)
+        return cls(has=has, e=e, e_s=e_s, e_bk=e_bk, e_b=e_b,
+                   src=assoc[e_s, e_bk - e_b * K, e_b] * B + e_b, count=count,
+                   updated=(count > 0).reshape(B, K))
 
 
-def _scatter(values: np.ndarray, bk: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
-    """(7, B, K) planes holding ``values`` (7, m) at flat slots ``bk``, finite filler
-    (z = 0, R = I, no size) elsewhere."""
-    out = np.empty((len(_PLANES), shape[0] * shape[1]))
+def _scatter(values: np.ndarray, bk: np.ndarray, shape: tuple[int, int]) -> DetectionPlanes:
+    """(B, K) planes holding ``values`` (7, m) at flat slots ``bk``, the filler elsewhere."""
+    out = np.empty((len(_FILLER), shape[0] * shape[1]))
     out[...] = np.array(_FILLER)[:, None]
     out[:, bk] = values
-    return out.reshape(len(_PLANES), *shape)
+    return DetectionPlanes(*out.reshape(len(_FILLER), *shape))
 
 
-def _weighted_fusion(planes: list[np.ndarray], src: np.ndarray, meas: np.ndarray,
-                     e_s: np.ndarray, e_bk: np.ndarray, count: np.ndarray, wbar: np.ndarray,
-                     tau: float) -> np.ndarray:
-    """Fused (z0, z1, R00, R01, R10, R11, D) (7, B, K) of the associated measurements
-    ``meas`` (7, entries) of sensor ``e_s`` at flat slot ``e_bk`` (taken from ``planes`` at
-    ``src``), by the weighted filter (weighted.py) with smoothed weights ``wbar`` (S, B, K);
-    ``count`` (B·K) entries per slot. Slots without an entry get finite filler, no size.
+def _weighted_fusion(planes: DetectionPlanes, assoc: Association, meas: np.ndarray,
+                     wbar: np.ndarray, tau: float) -> DetectionPlanes:
+    """Fused (B, K) planes of the associated measurements ``meas`` (7, entries) (taken from
+    ``planes`` at ``assoc.src``) by the weighted filter (weighted.py) with smoothed weights
+    ``wbar`` (S, B, K). Slots without an entry get finite filler, no size.
 
     A track seen by one sensor gets coefficient 1 for it, and the fused values are that
     sensor's values exactly (1·z + 0·z' = z), so they are taken directly; the weights are
     only evaluated for the few tracks that several sensors saw this step.
     """
+    src, e_s, e_bk, count = assoc.src, assoc.e_s, assoc.e_bk, assoc.count
     S, B, K = wbar.shape
     single = count[e_bk] == 1
     pick = np.zeros(B * K, np.int64)  # column 0 (finite) where no single entry
     pick[e_bk[single]] = src[single]
-    fused = np.empty((len(_PLANES), B * K))
+    fused = np.empty((len(_FILLER), B * K))
     for p, out in zip(planes, fused, strict=True):
         p.ravel().take(pick, out=out)
     np.copyto(fused[6], np.nan, where=count == 0)
@@ -267,125 +384,163 @@ def _weighted_fusion(planes: list[np.ndarray], src: np.ndarray, meas: np.ndarray
         where[many] = np.arange(many.size)
         group = ~single
         col = where[e_bk[group]]
-        sub = np.empty((len(_PLANES), S, many.size))
+        sub = np.empty((len(_FILLER), S, many.size))
         sub[...] = np.array(_FILLER)[:, None, None]
         sub[:, e_s[group], col] = meas[:, group]
         present = np.zeros((S, many.size), bool)
         present[e_s[group], col] = True
         a = sensor_coefficients(wbar.reshape(S, B * K)[:, many], present, tau)
-        fused[:, many] = fuse_planes(*sub, a)
-    return fused.reshape(len(_PLANES), B, K)
+        fused[:, many] = fuse_planes(DetectionPlanes(*sub), a)
+    return DetectionPlanes(*fused.reshape(len(_FILLER), B, K))
 
 
-def tracker_step(state: TrackerState, det: DetectionBatch, ego: EgoBatch, t: float,
-                 cfg: Config) -> TrackerState:
-    """Advance the tracker to time ``t`` (s) with this step's detections.
+@dataclass(frozen=True)
+class UpdaterConfig:
+    """What the updater reads of ``cfg.fusion``."""
 
-    Works on element planes throughout (x, P as (4, B, K) / (4, 4, B, K) stacks, the
-    per-sensor memory as (S, B, K)), so every step is a flat vector op over lanes instead
-    of small-matrix products or short-axis reductions. What is sparse (the gated pairs,
-    the associated (sensor, slot) entries) is handled as flat lists. Each shortcut is held
-    to the plain rule by tests/test_fusion_fastpaths.py.
+    fusion_mode: str
+    reference_sigma_mps: float
+    weight_smoothing: float
+    weight_tau: float
+    diameter_gain: float  # G of Eq. 2
+
+    @classmethod
+    def of(cls, f: FusionConfig) -> UpdaterConfig:
+        return cls(f.fusion_mode, f.reference_sigma_mps, f.weight_smoothing, f.weight_tau,
+                   diameter_gain(f.diameter_p, f.diameter_n))
+
+
+def update(tp: TrackPlanes, assoc: Association, dets: Detections, ego: EgoBatch, t: float,
+           c: UpdaterConfig) -> None:
+    """Updater: fuse each slot's associated detections into its track (in place on ``tp``).
+
+    ``weighted``: the sensors' smoothed differential weights (from their memory of the
+    last relative measurement) pick or blend their detections into one, which is
+    Joseph-updated; ``sequential``: each sensor's detection is applied in turn. Either way
+    the diameter is filtered (Eq. 1), each entry's relative measurement, variance and time
+    are remembered per sensor, and updated slots get ``last_update = t``.
     """
-    f = cfg.fusion
-    tr = state.tracks
-    B, K = tr.active.shape
-    S = state.n_sensors
-    if det.valid.shape[0] != B or ego.size != B:
-        raise ValueError(f"tracker has {B} lanes, detections {det.valid.shape[0]}, "
-                         f"ego {ego.size}")
-    t = float(t)
-    dt = t - state.t if np.isfinite(state.t) else 0.0
-    if not dt >= 0.0:
-        raise ValueError(f"time went backwards: step at t={t} after t={state.t}")
-    X, P = kalman.as_planes(tr.x, tr.P)
-    if dt > 0.0:
-        X, P = kalman.predict_planes(X, P, kalman.cv_transition(dt),
-                                     kalman.process_noise(dt, f.sigma_accel_mps2,
-                                                          f.process_noise))
-    active = tr.active
-
-    planes, vc, sc = _detection_planes(det)
-    Mc = vc.shape[0]
-    gated = _gate(X, P, active, planes, vc, f.gate_chi2)
-    assoc = _associate(gated, sc, S, K)  # (S, K, B)
-    has_kb = assoc >= 0
-    has = np.ascontiguousarray(has_kb.transpose(0, 2, 1))  # (S, B, K)
+    S, B, K = tp.mem_w.shape
     n = B * K
-    # The associated (sensor, lane, slot) entries as flat lists: few (about one per track),
-    # so the per-sensor memory and the weights are worked on these, not on (S, B, K).
-    e = np.flatnonzero(has)
-    e_s, e_bk = np.divmod(e, n)
-    e_b = e_bk // K
-    src = assoc[e_s, e_bk - e_b * K, e_b] * B + e_b
-    meas = np.empty((len(_PLANES), e.size))
-    for p, out in zip(planes, meas, strict=True):
-        p.ravel().take(src, out=out)
+    e, e_s, e_bk, e_b = assoc.e, assoc.e_s, assoc.e_bk, assoc.e_b
+    meas = np.empty((len(_FILLER), e.size))
+    for p, out in zip(dets.planes, meas, strict=True):
+        p.ravel().take(assoc.src, out=out)
     z_rel = np.stack([meas[0] - ego.pos[e_b, 0], meas[1] - ego.pos[e_b, 1]])
     var_e = 0.5 * (meas[2] + meas[5])
-    mem_z, mem_var = _sensor_major(state.mem_z), _sensor_major(state.mem_var)
-    mem_t, mem_w = _sensor_major(state.mem_t), _sensor_major(state.mem_w)
-    count = np.bincount(e_bk, minlength=n)
-    updated = (count > 0).reshape(B, K)
-
-    gain = diameter_gain(f.diameter_p, f.diameter_n)
-    diam, known = tr.diameter, state.diameter_known
-    mem_w = np.array(mem_w)  # sensor-major copy, updated in place below
-    if f.fusion_mode == "weighted":
+    X, P, diam, known = tp.X, tp.P, tp.diameter, tp.known
+    mem_w = np.array(tp.mem_w)  # sensor-major copy, updated in place below
+    if c.fusion_mode == "weighted":
         with np.errstate(invalid="ignore"):
-            dt_e = t - mem_t.ravel().take(e)
+            dt_e = t - tp.mem_t.ravel().take(e)
             j = np.flatnonzero(dt_e > 0.0)  # entries this sensor has seen before
         je, jbk, jb = e[j], e_bk[j], e_b[j]
         vel = ego.vel
-        old_z = mem_z.reshape(2, S * n)
+        old_z = tp.mem_z.reshape(2, S * n)
         w = differential_weight_planes(z_rel[0, j] - old_z[0].take(je),
                                        z_rel[1, j] - old_z[1].take(je),
                                        X[1].ravel().take(jbk) - vel[jb, 0],
                                        X[3].ravel().take(jbk) - vel[jb, 1], dt_e[j], var_e[j],
-                                       mem_var.ravel().take(je), f.reference_sigma_mps)
+                                       tp.mem_var.ravel().take(je), c.reference_sigma_mps)
         flat_w = mem_w.reshape(S * n)
-        flat_w[je] = smooth_weight(flat_w[je], w, f.weight_smoothing)
-        zf0, zf1, rf00, rf01, rf10, rf11, Df = _weighted_fusion(planes, src, meas, e_s, e_bk,
-                                                                count, mem_w, f.weight_tau)
-        X, P = kalman.update_planes(X, P, zf0, zf1, rf00, rf01, rf10, rf11, updated)
-        diam, known = filter_diameter(diam, known, Df, gain)
+        flat_w[je] = smooth_weight(flat_w[je], w, c.weight_smoothing)
+        fused = _weighted_fusion(dets.planes, assoc, meas, mem_w, c.weight_tau)
+        X, P = kalman.update_planes(X, P, fused.measurement, assoc.updated)
+        diam, known = filter_diameter(diam, known, fused.diameter, c.diameter_gain)
     else:
         for s in range(S):
             mine = e_s == s
-            z0, z1, r00, r01, r10, r11, D_s = _scatter(meas[:, mine], e_bk[mine], (B, K))
-            X, P = kalman.update_planes(X, P, z0, z1, r00, r01, r10, r11, has[s])
-            diam, known = filter_diameter(diam, known, D_s, gain)
-    mem_z = np.array(mem_z)
-    mem_z.reshape(2, S * n)[:, e] = z_rel
-    mem_var = np.array(mem_var)
-    mem_var.reshape(S * n)[e] = var_e
-    mem_t = np.array(mem_t)
-    mem_t.reshape(S * n)[e] = t
-    last_update = np.where(updated, t, tr.last_update)
+            one = _scatter(meas[:, mine], e_bk[mine], (B, K))
+            X, P = kalman.update_planes(X, P, one.measurement, assoc.has[s])
+            diam, known = filter_diameter(diam, known, one.diameter, c.diameter_gain)
+    tp.X, tp.P, tp.diameter, tp.known, tp.mem_w = X, P, diam, known, mem_w
+    tp.mem_z = np.array(tp.mem_z)
+    tp.mem_z.reshape(2, S * n)[:, e] = z_rel
+    tp.mem_var = np.array(tp.mem_var)
+    tp.mem_var.reshape(S * n)[e] = var_e
+    tp.mem_t = np.array(tp.mem_t)
+    tp.mem_t.reshape(S * n)[e] = t
+    tp.last_update = np.where(assoc.updated, t, tp.last_update)
 
-    # M-of-N over the lane's looks, then deletion.
-    looked = np.ones(B, bool) if det.looked is None else np.asarray(det.looked, bool)
-    window = (1 << f.confirm_n) - 1
-    hits = np.where(looked[:, None], ((state.hits << 1) | updated) & window, state.hits)
-    looks = np.where(looked[:, None], np.minimum(state.looks + 1, f.confirm_n), state.looks)
+
+@dataclass(frozen=True)
+class MaintainerConfig:
+    """What the maintainer reads of ``cfg.fusion``: M-of-N and the deletion age."""
+
+    confirm_m: int
+    confirm_n: int
+    delete_after_s: float
+
+    @classmethod
+    def of(cls, f: FusionConfig) -> MaintainerConfig:
+        return cls(f.confirm_m, f.confirm_n, f.delete_after_s)
+
+
+def _count_bits(v: np.ndarray) -> np.ndarray:
+    return np.bitwise_count(v).astype(np.int64)
+
+
+def maintain(tp: TrackPlanes, updated: np.ndarray, looked: np.ndarray, t: float,
+             c: MaintainerConfig) -> None:
+    """Maintainer: M-of-N confirmation over the lane's looks, then deletion (in place).
+
+    Only lanes that ``looked`` (B,) this step advance their M-of-N window. A track is
+    deleted when it has not been updated for ``delete_after_s`` or, still tentative, has
+    had its N looks with fewer than M hits; its slot is freed with x = 0, P = I.
+    """
+    window = (1 << c.confirm_n) - 1
+    hits = np.where(looked[:, None], ((tp.hits << 1) | updated) & window, tp.hits)
+    looks = np.where(looked[:, None], np.minimum(tp.looks + 1, c.confirm_n), tp.looks)
     count = _count_bits(hits)
-    confirmed = tr.confirmed | (active & (count >= f.confirm_m))
-    stale = (t - last_update) > f.delete_after_s
-    failed = ~confirmed & (looks >= f.confirm_n) & (count < f.confirm_m)
-    dropped = active & (stale | failed)
-    active = active & ~dropped
+    confirmed = tp.confirmed | (tp.active & (count >= c.confirm_m))
+    stale = (t - tp.last_update) > c.delete_after_s
+    failed = ~confirmed & (looks >= c.confirm_n) & (count < c.confirm_m)
+    dropped = tp.active & (stale | failed)
+    active = tp.active & ~dropped
     confirmed &= active
-    track_id = np.where(active, tr.track_id, -1)
     if dropped.any():
-        X[:, dropped] = 0.0
-        P[:, :, dropped] = np.eye(4)[:, :, None]
+        tp.X[:, dropped] = 0.0
+        tp.P[:, :, dropped] = np.eye(4)[:, :, None]
+    tp.hits, tp.looks, tp.active, tp.confirmed = hits, looks, active, confirmed
+    tp.track_id = np.where(active, tp.track_id, -1)
 
-    # New tentative tracks from detections that no existing track's gate explains.
-    assigned = np.zeros((Mc, B), bool)
-    assigned.ravel()[src] = True
-    cand = vc & ~assigned
+
+def unexplained(dets: Detections, assoc: Association, gated: Gated) -> np.ndarray:
+    """(Mc, B) the initiation candidates: valid detections that no track took and that lie
+    in no track's gate (a detection inside a gate belongs to that track's obstacle)."""
+    assigned = np.zeros(dets.valid.shape, bool)
+    assigned.ravel()[assoc.src] = True
+    cand = dets.valid & ~assigned
     cand[gated.i, gated.b] = False  # inside some track's gate
-    next_id = state.next_id.copy()
+    return cand
+
+
+@dataclass(frozen=True)
+class InitiatorConfig:
+    """What the initiator reads of ``cfg.fusion``."""
+
+    gate_chi2: float
+    max_obstacle_speed_mps: float
+    confirm_m: int
+    min_diameter_m: float
+
+    @classmethod
+    def of(cls, f: FusionConfig) -> InitiatorConfig:
+        return cls(f.gate_chi2, f.max_obstacle_speed_mps, f.confirm_m, f.min_diameter_m)
+
+
+def initiate(tp: TrackPlanes, cand: np.ndarray, dets: Detections, ego: EgoBatch, t: float,
+             c: InitiatorConfig) -> None:
+    """Initiator: a tentative track in a free slot for each candidate detection (in place).
+
+    Per round, every lane with a candidate and a free slot takes its first candidate into
+    its first free slot: x at the detection with zero velocity, P from R and a velocity
+    variance of ``max_obstacle_speed_mps``². The candidates within ``gate_chi2`` of it are
+    struck, so one obstacle seen by several sensors in the same step starts one track.
+    """
+    next_id = tp.next_id.copy()
+    X, P, active, planes = tp.X, tp.P, tp.active, dets.planes
+    K = active.shape[1]
     for _ in range(K):
         new = np.flatnonzero(cand.any(axis=0) & any_k(~active))
         if new.size == 0:
@@ -397,36 +552,58 @@ def tracker_step(state: TrackerState, det: DetectionBatch, ego: EgoBatch, t: flo
         X[0, new, k], X[2, new, k] = zn0, zn1
         P[:, :, new, k] = 0.0
         P[0, 0, new, k], P[0, 2, new, k], P[2, 0, new, k], P[2, 2, new, k] = rn00, rn01, rn10, rn11
-        P[1, 1, new, k] = P[3, 3, new, k] = f.max_obstacle_speed_mps ** 2
+        P[1, 1, new, k] = P[3, 3, new, k] = c.max_obstacle_speed_mps ** 2
         active[new, k] = True
-        confirmed[new, k] = f.confirm_m <= 1
-        track_id[new, k] = next_id[new]
+        tp.confirmed[new, k] = c.confirm_m <= 1
+        tp.track_id[new, k] = next_id[new]
         next_id[new] += 1
-        last_update[new, k] = t
-        hits[new, k] = 1
-        looks[new, k] = 1
-        known[new, k] = np.isfinite(dn)
-        diam[new, k] = np.where(np.isfinite(dn), dn, f.min_diameter_m)
-        sn = sc[m, new]
-        mem_w[:, new, k] = np.nan
-        mem_t[:, new, k] = np.nan
-        mem_t[sn, new, k] = t
-        mem_z[:, sn, new, k] = zn0 - ego.pos[new, 0], zn1 - ego.pos[new, 1]
-        mem_var[sn, new, k] = 0.5 * (rn00 + rn11)
+        tp.last_update[new, k] = t
+        tp.hits[new, k] = 1
+        tp.looks[new, k] = 1
+        tp.known[new, k] = np.isfinite(dn)
+        tp.diameter[new, k] = np.where(np.isfinite(dn), dn, c.min_diameter_m)
+        sn = dets.sensor[m, new]
+        tp.mem_w[:, new, k] = np.nan
+        tp.mem_t[:, new, k] = np.nan
+        tp.mem_t[sn, new, k] = t
+        tp.mem_z[:, sn, new, k] = zn0 - ego.pos[new, 0], zn1 - ego.pos[new, 1]
+        tp.mem_var[sn, new, k] = 0.5 * (rn00 + rn11)
         cand[m, new] = False
-        # One obstacle seen by several sensors in the same step starts one track.
         zc = [p[:, new] for p in planes]
         with np.errstate(invalid="ignore", divide="ignore"):
             near = kalman.mahalanobis2_planes(zc[0] - zn0, zc[1] - zn1, zc[2] + rn00,
                                               zc[3] + rn01, zc[4] + rn10,
-                                              zc[5] + rn11) <= f.gate_chi2
+                                              zc[5] + rn11) <= c.gate_chi2
         cand[:, new] &= ~near
+    tp.next_id = next_id
 
-    diam = np.where(active, diam, f.min_diameter_m)
-    x, P = kalman.from_planes(X, P)
-    tracks = TrackBatch(x=x, P=P, active=active, confirmed=confirmed, diameter=diam,
-                        track_id=track_id, last_update=last_update)
-    return replace(state, tracks=tracks, t=t, hits=hits, looks=looks,
-                   diameter_known=known & active, next_id=next_id,
-                   mem_z=_lane_major(mem_z), mem_var=_lane_major(mem_var),
-                   mem_t=_lane_major(mem_t), mem_w=_lane_major(mem_w))
+
+def tracker_step(state: TrackerState, det: DetectionBatch, ego: EgoBatch, t: float,
+                 cfg: Config) -> TrackerState:
+    """Advance the tracker to time ``t`` (s) with this step's detections: the stages in turn.
+
+    Works on element planes throughout (x, P as (4, B, K) / (4, 4, B, K) stacks, the
+    per-sensor memory as (S, B, K)), so every step is a flat vector op over lanes instead
+    of small-matrix products or short-axis reductions. What is sparse (the gated pairs,
+    the associated (sensor, slot) entries) is handled as flat lists. Each shortcut is held
+    to the plain rule by tests/test_fusion_fastpaths.py.
+    """
+    f = cfg.fusion
+    B, K = state.tracks.active.shape
+    if det.valid.shape[0] != B or ego.size != B:
+        raise ValueError(f"tracker has {B} lanes, detections {det.valid.shape[0]}, "
+                         f"ego {ego.size}")
+    t = float(t)
+    dt = t - state.t if np.isfinite(state.t) else 0.0
+    if not dt >= 0.0:
+        raise ValueError(f"time went backwards: step at t={t} after t={state.t}")
+    tp = TrackPlanes.of(state)
+    tp.X, tp.P = predict(tp.X, tp.P, dt, f.sigma_accel_mps2, f.process_noise)
+    dets = detection_planes(det)
+    gated = gate(tp.X, tp.P, tp.active, dets, f.gate_chi2)
+    assoc = Association.of(associate(gated, dets.sensor, state.n_sensors, K))
+    update(tp, assoc, dets, ego, t, UpdaterConfig.of(f))
+    looked = np.ones(B, bool) if det.looked is None else np.asarray(det.looked, bool)
+    maintain(tp, assoc.updated, looked, t, MaintainerConfig.of(f))
+    initiate(tp, unexplained(dets, assoc, gated), dets, ego, t, InitiatorConfig.of(f))
+    return tp.state(state, t, f.min_diameter_m)

@@ -23,26 +23,21 @@ from __future__ import annotations
 
 import numpy as np
 
+from companion.fusion.detections import DetectionPlanes
+
 #: Keeps 1/(w̄ + ε) finite for a perfectly consistent sensor.
 WEIGHT_EPS = 1e-6
 
 
-def differential_weight(dz: np.ndarray, v_rel: np.ndarray, dt: np.ndarray,
-                        var_now: np.ndarray, var_prev: np.ndarray,
-                        sigma_ref_v: float) -> np.ndarray:
-    """σ-normalised differential norm of a sensor against the reference data.
-
-    dz (..., 2) change of the sensor's relative measurement over dt (...); v_rel (..., 2)
-    reference relative velocity v̂_obs − v_uav; var_now/var_prev (...) the two
-    measurements' per-axis variances; sigma_ref_v the reference velocity's σ (m/s).
-    """
-    return differential_weight_planes(dz[..., 0], dz[..., 1], v_rel[..., 0], v_rel[..., 1], dt,
-                                      var_now, var_prev, sigma_ref_v)
-
-
 def differential_weight_planes(dz0, dz1, v0, v1, dt, var_now, var_prev,
                                sigma_ref_v: float) -> np.ndarray:
-    """``differential_weight`` with the x and y components as separate (broadcasting) planes."""
+    """σ-normalised differential norm of a sensor against the reference data.
+
+    (dz0, dz1) the change of the sensor's relative measurement over dt; (v0, v1) the
+    reference relative velocity v̂_obs − v_uav; var_now/var_prev the two measurements'
+    per-axis variances; sigma_ref_v the reference velocity's σ (m/s). All element planes
+    of broadcasting shapes.
+    """
     e0 = dz0 - v0 * dt
     e1 = dz1 - v1 * dt
     ref = sigma_ref_v * dt
@@ -56,21 +51,13 @@ def smooth_weight(prev: np.ndarray, w: np.ndarray, beta: float) -> np.ndarray:
     return np.where(np.isnan(prev), w, (1.0 - beta) * prev + beta * w)
 
 
-def fusion_coefficients(wbar: np.ndarray, present: np.ndarray, tau: float) -> np.ndarray:
-    """(..., S) convex coefficients over the sensors (last axis): fuse or select.
-
-    All-zero where no sensor is present.
-    """
-    return np.moveaxis(sensor_coefficients(np.moveaxis(wbar, -1, 0),
-                                           np.moveaxis(present, -1, 0), tau), 0, -1)
-
-
 def sensor_coefficients(wbar: np.ndarray, present: np.ndarray, tau: float) -> np.ndarray:
-    """``fusion_coefficients`` with the sensor axis FIRST: wbar, present (S, ...).
+    """(S, ...) convex coefficients over the sensors (axis 0): fuse or select.
 
-    The tracker keeps its per-sensor arrays sensor-major, so every step here is a flat vector
-    op (or a reduction over the leading axis, which numpy does as vector ops) instead of a
-    reduction over a short last axis. Ties in the selection go to the lowest sensor index.
+    wbar, present (S, ...); all-zero where no sensor is present. The tracker keeps its
+    per-sensor arrays sensor-major, so every step here is a flat vector op (or a reduction
+    over the leading axis, which numpy does as vector ops) instead of a reduction over a
+    short last axis. Ties in the selection go to the lowest sensor index.
     """
     judged = present & np.isfinite(wbar)
     any_judged = judged.any(axis=0)
@@ -93,33 +80,21 @@ def sensor_coefficients(wbar: np.ndarray, present: np.ndarray, tau: float) -> np
     return np.where(total > 0.0, a / np.where(total > 0.0, total, 1.0), 0.0)
 
 
-def fuse(z: np.ndarray, R: np.ndarray, diameter: np.ndarray,
-         a: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Combine per-sensor measurements with coefficients ``a`` (..., S) from above.
+def fuse_planes(m: DetectionPlanes, a: np.ndarray) -> DetectionPlanes:
+    """Combine per-sensor measurements ``m`` (sensor-major planes (S, ...)) with the
+    coefficients ``a`` (S, ...) from ``sensor_coefficients``: one fused measurement (...).
 
-    z (..., S, 2), R (..., S, 2, 2), diameter (..., S) NaN = unknown. Errors of different
-    sensors are independent, so R_f = Σ a_i² R_i. The diameter is the a-weighted mean of
-    the sensors that measured one (NaN if none did).
-    """
-    z0, z1, r00, r01, r10, r11, Df = fuse_planes(
-        *(np.moveaxis(p, -1, 0) for p in (z[..., 0], z[..., 1], R[..., 0, 0], R[..., 0, 1],
-                                          R[..., 1, 0], R[..., 1, 1], diameter, a)))
-    zf = np.stack([z0, z1], -1)
-    return zf, np.stack([np.stack([r00, r01], -1), np.stack([r10, r11], -1)], -2), Df
-
-
-def fuse_planes(z0, z1, r00, r01, r10, r11, diameter, a) -> tuple[np.ndarray, ...]:
-    """``fuse`` on sensor-major planes (S, ...); returns (z0, z1, R00, R01, R10, R11, D).
-
-    Sums run over the sensors in index order, as numpy's reductions do.
+    Errors of different sensors are independent, so R_f = Σ a_i² R_i. The diameter is the
+    a-weighted mean of the sensors that measured one (NaN if none did). Sums run over the
+    sensors in index order, as numpy's reductions do.
     """
     a2 = a * a
-    out = [(a * z0).sum(axis=0), (a * z1).sum(axis=0)]
-    out += [(a2 * r).sum(axis=0) for r in (r00, r01, r10, r11)]
-    known = np.isfinite(diameter) & (a > 0.0)
+    known = np.isfinite(m.diameter) & (a > 0.0)
     ad = np.where(known, a, 0.0)
     total = ad.sum(axis=0)
     with np.errstate(invalid="ignore", divide="ignore"):
-        out.append(np.where(total > 0.0, (ad * np.where(known, diameter, 0.0)).sum(axis=0)
-                            / total, np.nan))
-    return tuple(out)
+        diameter = np.where(total > 0.0, (ad * np.where(known, m.diameter, 0.0)).sum(axis=0)
+                            / total, np.nan)
+    return DetectionPlanes((a * m.z0).sum(axis=0), (a * m.z1).sum(axis=0),
+                           *((a2 * r).sum(axis=0) for r in (m.r00, m.r01, m.r10, m.r11)),
+                           diameter)
