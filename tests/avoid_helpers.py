@@ -6,8 +6,10 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from companion.avoid.cpa import threats
 from companion.avoid.path import PathBatch
 from companion.batch import EgoBatch, TrackBatch
+from companion.config import AvoidanceConfig
 
 # One obstacle: (x, y, vx, vy, diameter)
 Obstacle = tuple[float, float, float, float, float]
@@ -46,3 +48,11 @@ def path(*lanes: Sequence[Sequence[float]]) -> PathBatch:
     w = max(len(p) for p in lanes)
     wp = np.array([list(p) + [p[-1]] * (w - len(p)) for p in lanes], dtype=float)
     return PathBatch(wp, np.array([len(p) for p in lanes], dtype=np.int64))
+
+
+def cpa(dp: Sequence[float], dv: Sequence[float]) -> tuple[float, float]:
+    """(t_cpa, d_cpa) of one relative position Δp and velocity Δv from ``cpa.threats`` (what
+    guidance calls): a UAV at rest at the origin and a track at Δp moving at Δv."""
+    tr = truth_tracks([[(float(dp[0]), float(dp[1]), float(dv[0]), float(dv[1]), 0.0)]], k=1)
+    thr = threats(ego([[0.0, 0.0]], [0.0], 0.0), tr, AvoidanceConfig(), 120.0)
+    return float(thr.t_cpa[0, 0]), float(thr.d_cpa[0, 0])

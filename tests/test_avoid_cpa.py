@@ -9,9 +9,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from companion.avoid.cpa import REL_SPEED2_EPS, cpa, threats
+from companion.avoid.cpa import REL_SPEED2_EPS, most_urgent, threats
 from companion.config import AvoidanceConfig, Config
-from tests.avoid_helpers import ego, truth_tracks
+from tests.avoid_helpers import cpa, ego, truth_tracks
 
 coord = st.floats(-500.0, 500.0, allow_nan=False)
 vel = st.floats(-40.0, 40.0, allow_nan=False)
@@ -74,18 +74,21 @@ def test_zero_relative_velocity_is_now(dp):
     assert d == pytest.approx(np.hypot(*dp), rel=1e-12, abs=1e-12)
 
 
-def test_batched_shapes_and_bad_shapes():
-    dp = np.broadcast_to(np.array([10.0, 0.0]), (3, 5, 2))
-    t, d = cpa(dp, np.array([-1.0, 0.0]))  # broadcasting of dv
-    assert t.shape == d.shape == (3, 5)
-    assert np.allclose(t, 10.0) and np.allclose(d, 0.0)
-    with pytest.raises(ValueError, match=r"\(\.\.\., 2\)"):
-        cpa(np.zeros(3), np.zeros(3))
+def test_batched_lanes_and_slots_are_independent():
+    rng = np.random.default_rng(2)
+    obs = rng.normal(0, 30, (3, 5, 5))
+    tr = truth_tracks([[tuple(o) for o in lane] for lane in obs], k=5)
+    thr = threats(ego([[0.0, 0.0]] * 3, [0.0] * 3, 0.0), tr, CFG.avoidance, 120.0)
+    assert thr.t_cpa.shape == thr.d_cpa.shape == (3, 5)
+    for b in range(3):
+        for k in range(5):
+            ox, oy, vx, vy, _ = obs[b, k]
+            assert (thr.t_cpa[b, k], thr.d_cpa[b, k]) == cpa((ox, oy), (vx, vy))
 
 
 def _one(obstacle, heading=0.0, speed=12.0, rng=120.0, cfg=CFG, confirmed=True):
     tr = truth_tracks([[obstacle]], confirmed=confirmed)
-    return threats(ego([[0.0, 0.0]], [heading], speed), tr, cfg, rng)
+    return threats(ego([[0.0, 0.0]], [heading], speed), tr, cfg.avoidance, rng)
 
 
 def test_conflict_ahead_within_look_ahead():
@@ -127,14 +130,29 @@ def test_moving_obstacle_head_on():
     assert not _one((120.0, 0.0, -12.0, 0.0, 2.0), cfg=cfg).conflict[0, 0]
 
 
-def test_order_sorts_conflicts_by_t_cpa_then_d_cpa():
+def _order(th, lane=0):
+    """The threat order as a sort: conflicts by t_cpa then d_cpa, then the other confirmed
+    tracks (same keys), then the rest; ties keep slot order."""
+    klass = np.where(th.conflict[lane], 0, np.where(th.eligible[lane], 1, 2))
+    return list(np.lexsort((th.d_cpa[lane], th.t_cpa[lane], klass)))
+
+
+def test_most_urgent_takes_conflicts_by_t_cpa_then_d_cpa():
     obstacles = [(90.0, 0.0, 0.0, 0.0, 1.0),   # t 7.5, conflict
                  (30.0, 2.0, 0.0, 0.0, 1.0),   # t 2.5, d 2, conflict
                  (30.0, 1.0, 0.0, 0.0, 1.0),   # t 2.5, d 1, conflict
                  (40.0, 30.0, 0.0, 0.0, 1.0)]  # t 3.3, no conflict
-    th = threats(ego([[0.0, 0.0]], [0.0]), truth_tracks([obstacles]), CFG, 120.0)
+    th = threats(ego([[0.0, 0.0]], [0.0]), truth_tracks([obstacles]), CFG.avoidance, 120.0)
     assert th.conflict[0].tolist() == [True, True, True, False]
-    assert th.order[0].tolist() == [2, 1, 0, 3]
+    picked = []
+    mask = th.eligible.copy()
+    while mask.any():
+        slot, found = most_urgent(mask, th)
+        assert found[0]
+        picked.append(int(slot[0]))
+        mask[0, slot[0]] = False
+    assert picked == [2, 1, 0, 3] == _order(th)
+    assert not most_urgent(mask, th)[1][0]
 
 
 track = st.tuples(st.floats(-80, 80), st.floats(-80, 80), st.floats(-15, 15), st.floats(-15, 15),
@@ -144,11 +162,12 @@ track = st.tuples(st.floats(-80, 80), st.floats(-80, 80), st.floats(-15, 15), st
 @settings(max_examples=60, deadline=None)
 @given(st.lists(track, min_size=0, max_size=4), st.lists(st.booleans(), min_size=4, max_size=4),
        st.floats(-np.pi, np.pi))
-def test_first_agrees_with_the_order(obstacles, mask, heading):
-    th = threats(ego([[0.0, 0.0]], [np.degrees(heading)]), truth_tracks([obstacles]), CFG, 120.0)
+def test_most_urgent_is_the_first_of_the_sorted_threat_order(obstacles, mask, heading):
+    th = threats(ego([[0.0, 0.0]], [np.degrees(heading)]), truth_tracks([obstacles]),
+                 CFG.avoidance, 120.0)
     m = np.array([mask]) & th.eligible
-    slot, found = th.first(m)
-    in_order = [k for k in th.order[0] if m[0, k]]
+    slot, found = most_urgent(m, th)
+    in_order = [k for k in _order(th) if m[0, k]]
     assert found[0] == bool(in_order)
     if in_order:
         assert slot[0] == in_order[0]
@@ -156,5 +175,6 @@ def test_first_agrees_with_the_order(obstacles, mask, heading):
 
 def test_sensor_range_per_lane():
     tracks = truth_tracks([[(60.0, 0.0, 0.0, 0.0, 1.0)]] * 2)
-    th = threats(ego([[0.0, 0.0], [0.0, 0.0]], [0.0, 0.0]), tracks, CFG, np.array([50.0, 100.0]))
+    th = threats(ego([[0.0, 0.0], [0.0, 0.0]], [0.0, 0.0]), tracks, CFG.avoidance,
+                 np.array([50.0, 100.0]))
     assert th.conflict[:, 0].tolist() == [False, True]

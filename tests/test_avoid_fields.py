@@ -9,7 +9,6 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from companion.avoid.cpa import cpa
 from companion.avoid.fields import (
     attractive,
     cpa_swirl_side,
@@ -21,6 +20,7 @@ from companion.avoid.fields import (
     unit_xy,
 )
 from companion.config import Airframe, AvoidanceConfig
+from tests.avoid_helpers import cpa
 
 AV = AvoidanceConfig(r_c_m=2.0, r_s_m=3.0, r_a_m=6.0, swirl_gain=2.0)
 

@@ -14,12 +14,11 @@ are one array, never a loop. d_cpa is evaluated as ‖Δp + Δv t_cpa‖ (the ex
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import cached_property
 
 import numpy as np
 
 from companion.batch import EgoBatch, TrackBatch
-from companion.config import AvoidanceConfig, Config
+from companion.config import AvoidanceConfig
 from companion.rowwise import any_k, first_k, min_k
 
 # ‖Δv‖² below this (m²/s²) counts as "no relative motion": t_cpa = 0, d_cpa = ‖Δp‖.
@@ -31,7 +30,8 @@ class ThreatBatch:
     """Per lane and track slot: the CPA figures and the conflict decision, all (B, K).
 
     ``eligible`` = active and confirmed (only those can be threats). ``distance`` is the
-    current centre-to-centre range ‖Δp‖.
+    current centre-to-centre range ‖Δp‖, (``dpx``, ``dpy``) = Δp = P_obs − P and
+    ``radius`` the obstacle's D/2 (``track_radius``): the geometry the fields reuse.
     """
 
     conflict: np.ndarray  # bool
@@ -39,30 +39,21 @@ class ThreatBatch:
     d_cpa: np.ndarray  # m
     distance: np.ndarray  # m
     eligible: np.ndarray  # bool
-
-    @cached_property
-    def order(self) -> np.ndarray:
-        """(B, K) slot indices most urgent first: conflicts by t_cpa then d_cpa, then the
-        other confirmed tracks (same keys), then the rest; ties keep slot order."""
-        klass = np.where(self.conflict, 0, np.where(self.eligible, 1, 2))
-        return np.lexsort((self.d_cpa, self.t_cpa, klass), axis=-1)
-
-    def first(self, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(slot (B,), found (B,)): the slot of ``mask`` that comes first in ``order``."""
-        return most_urgent(mask, self.conflict, self.t_cpa, self.d_cpa)
+    dpx: np.ndarray  # m
+    dpy: np.ndarray  # m
+    radius: np.ndarray  # m
 
 
-def most_urgent(mask: np.ndarray, conflict: np.ndarray, t_cpa: np.ndarray,
-                d_cpa: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(slot (B,), found (B,)): among ``mask`` (confirmed tracks only), the first slot in
-    ``ThreatBatch.order``.
+def most_urgent(mask: np.ndarray, thr: ThreatBatch) -> tuple[np.ndarray, np.ndarray]:
+    """(slot (B,), found (B,)): the most urgent slot of ``mask`` (confirmed tracks only).
 
-    Same result as scanning the lexsort but without a sort (the guidance hot path);
-    ``found`` is False (slot 0) where the mask is empty.
+    The threat order: conflicts first, by t_cpa then d_cpa, then the other tracks by the
+    same keys; ties go to the lowest slot. Done with a few masked minima per key instead
+    of a sort (the guidance hot path); ``found`` is False (slot 0) where the mask is empty.
     """
-    hot = mask & conflict
+    hot = mask & thr.conflict
     cand = np.where(any_k(hot)[:, None], hot, mask)
-    for key in (t_cpa, d_cpa):
+    for key in (thr.t_cpa, thr.d_cpa):
         v = np.where(cand, key, np.inf)
         cand &= v == min_k(v)[:, None]
     return first_k(cand), any_k(mask)
@@ -70,7 +61,11 @@ def most_urgent(mask: np.ndarray, conflict: np.ndarray, t_cpa: np.ndarray,
 
 def _cpa_xy(dpx: np.ndarray, dpy: np.ndarray, dvx: np.ndarray, dvy: np.ndarray
             ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """(t_cpa, d_cpa, ‖Δp‖, ‖Δv‖²) from components; the one implementation of the CPA."""
+    """(t_cpa, d_cpa, ‖Δp‖, ‖Δv‖²) from components; the one implementation of the CPA.
+
+    ‖Δv‖² < ``REL_SPEED2_EPS`` gives t_cpa = 0 (the range never changes, so "now" is the
+    closest point) instead of a division by zero.
+    """
     dv2 = dvx * dvx
     dv2 += dvy * dvy
     dist = dpx * dpx
@@ -93,23 +88,6 @@ def _cpa_xy(dpx: np.ndarray, dpy: np.ndarray, dvx: np.ndarray, dvy: np.ndarray
     return t, np.minimum(np.sqrt(ex, out=ex), dist, out=ex), dist, dv2
 
 
-def cpa(dp: np.ndarray, dv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """t_cpa and d_cpa for relative position ``dp`` and velocity ``dv`` of shape (..., 2).
-
-    ‖Δv‖² < ``REL_SPEED2_EPS`` gives t_cpa = 0 (the range never changes, so "now" is the
-    closest point) instead of a division by zero.
-    """
-    dp = np.asarray(dp, dtype=float)
-    dv = np.asarray(dv, dtype=float)
-    if dp.shape[-1:] != (2,) or dv.shape[-1:] != (2,):
-        raise ValueError(f"cpa expects (..., 2) arrays, got {dp.shape} and {dv.shape}")
-    dp, dv = np.broadcast_arrays(dp, dv)
-    lead = dp.shape[:-1]
-    dp, dv = dp.reshape(-1, 2), dv.reshape(-1, 2)  # 1-D work arrays, also for one pair
-    t, d, _, _ = _cpa_xy(dp[:, 0], dp[:, 1], dv[:, 0], dv[:, 1])
-    return t.reshape(lead), d.reshape(lead)
-
-
 def track_radius(tracks: TrackBatch) -> np.ndarray:
     """(B, K) obstacle radius D/2; an unknown diameter (NaN, radar-only track) counts as 0.
 
@@ -120,34 +98,28 @@ def track_radius(tracks: TrackBatch) -> np.ndarray:
     return np.where(dia > 0.0, 0.5 * dia, 0.0)
 
 
-def assess(dpx: np.ndarray, dpy: np.ndarray, dvx: np.ndarray, dvy: np.ndarray,
-           radius: np.ndarray, eligible: np.ndarray, av: AvoidanceConfig,
-           sensor_range_m: float | np.ndarray) -> ThreatBatch:
-    """The conflict test on relative components (B, K); ``threats`` minus the unpacking.
+def threats(ego: EgoBatch, tracks: TrackBatch, av: AvoidanceConfig,
+            sensor_range_m: float | np.ndarray) -> ThreatBatch:
+    """The conflict test of math.md (d) for every track, (B, K): what guidance acts on.
 
-    Conflict: 0 ≤ t_cpa ≤ T_look and d_cpa < R_conf, or ‖Δp‖ < R_conf already, with
-    R_conf = R_s + D/2 and T_look = min(R_sensor/‖Δv‖, look_ahead_s). The sensor-range
-    bound is tested as t²‖Δv‖² ≤ R_sensor² (no division, no square root).
+    Δp = P_obs − P and Δv = v_obs − v_uav with v_uav = V (cos ψ, sin ψ); only active,
+    confirmed tracks can be threats. ``sensor_range_m`` is a float or (B,) (lanes may fly
+    different layouts). Conflict: 0 ≤ t_cpa ≤ T_look and d_cpa < R_conf, or
+    ‖Δp‖ < R_conf already, with R_conf = R_s + D/2 and T_look = min(R_sensor/‖Δv‖,
+    look_ahead_s). The sensor-range bound is tested as t²‖Δv‖² ≤ R_sensor² (no division,
+    no square root).
     """
-    t, d, dist, dv2 = _cpa_xy(dpx, dpy, dvx, dvy)
+    x, pos, speed = tracks.x, ego.pos, ego.speed
+    dpx, dpy = x[..., 0] - pos[:, 0][:, None], x[..., 2] - pos[:, 1][:, None]
+    radius = track_radius(tracks)
+    eligible = tracks.active & tracks.confirmed
+    t, d, dist, dv2 = _cpa_xy(dpx, dpy, x[..., 1] - (speed * np.cos(ego.heading))[:, None],
+                              x[..., 3] - (speed * np.sin(ego.heading))[:, None])
     r_conf = av.r_s_m + radius
     rng = np.asarray(sensor_range_m, dtype=float).reshape(-1, 1)
     reach = t * t
     reach *= dv2
     ahead = (t >= 0.0) & (t <= av.look_ahead_s) & (reach <= rng * rng) & (d < r_conf)
     conflict = eligible & (ahead | (dist < r_conf))
-    return ThreatBatch(conflict=conflict, t_cpa=t, d_cpa=d, distance=dist, eligible=eligible)
-
-
-def threats(ego: EgoBatch, tracks: TrackBatch, cfg: Config,
-            sensor_range_m: float | np.ndarray) -> ThreatBatch:
-    """Conflict test of math.md (d) for every confirmed track (see ``assess``).
-
-    ``sensor_range_m`` is a float or (B,) (lanes may fly different layouts).
-    """
-    x = tracks.x
-    vx = ego.speed * np.cos(ego.heading)
-    vy = ego.speed * np.sin(ego.heading)
-    return assess(x[..., 0] - ego.pos[:, 0:1], x[..., 2] - ego.pos[:, 1:2],
-                  x[..., 1] - vx[:, None], x[..., 3] - vy[:, None], track_radius(tracks),
-                  tracks.active & tracks.confirmed, cfg.avoidance, sensor_range_m)
+    return ThreatBatch(conflict=conflict, t_cpa=t, d_cpa=d, distance=dist, eligible=eligible,
+                       dpx=dpx, dpy=dpy, radius=radius)

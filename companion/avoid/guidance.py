@@ -30,7 +30,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from companion.avoid.cpa import ThreatBatch, assess, most_urgent, track_radius
+from companion.avoid.cpa import ThreatBatch, most_urgent, threats
 from companion.avoid.fields import (
     attractive,
     cpa_swirl_side,
@@ -84,37 +84,87 @@ def _frozen_side(state: AvoidState, ids: np.ndarray) -> np.ndarray:
     return out
 
 
-def _repel(idx: np.ndarray, k: int, thr: ThreatBatch, frozen: np.ndarray, dpx: np.ndarray,
-           dpy: np.ndarray, radius: np.ndarray, gx: np.ndarray, gy: np.ndarray,
-           speed: np.ndarray, tracks: TrackBatch, av: AvoidanceConfig
-           ) -> tuple[np.ndarray, ...]:
+@dataclass(frozen=True)
+class Encounter:
+    """What Eq. 8 reads: the threats (with their geometry), the tracks, ``frozen`` (B, K)
+    each slot's frozen side (0: none), ĝ = (``gx``, ``gy``) (B,) and ``speed`` (B,) V."""
+
+    threats: ThreatBatch
+    tracks: TrackBatch
+    frozen: np.ndarray
+    gx: np.ndarray
+    gy: np.ndarray
+    speed: np.ndarray
+
+
+@dataclass(frozen=True)
+class Repelled:
+    """Eq. 8 for the latched tracks only, 1-D over them: their ``lane``, swirl ``side``,
+    force (``frx``, ``fry``), whether it ``acting`` and in the ``inner`` zone, unit d0
+    (``dx``, ``dy``) and the distance ``d`` to the surface."""
+
+    lane: np.ndarray
+    side: np.ndarray
+    frx: np.ndarray
+    fry: np.ndarray
+    acting: np.ndarray
+    inner: np.ndarray
+    dx: np.ndarray
+    dy: np.ndarray
+    d: np.ndarray
+
+
+@dataclass(frozen=True)
+class Repulsion:
+    """Σ f_rep per lane and what follows from it: ``frx``, ``fry``, ``engaged``, the
+    driving ``slot``, ``any_inner`` and the ``away`` course (B,), and ``side`` (B, K)."""
+
+    frx: np.ndarray
+    fry: np.ndarray
+    side: np.ndarray
+    engaged: np.ndarray
+    slot: np.ndarray
+    any_inner: np.ndarray
+    away: np.ndarray
+
+    @classmethod
+    def none(cls, b: int, k: int) -> Repulsion:
+        """Nothing latched in any lane: no force, no side, not engaged."""
+        zero = np.zeros(b)
+        off = np.zeros(b, dtype=bool)
+        return cls(frx=zero, fry=zero, side=np.zeros((b, k)), engaged=off,
+                   slot=np.zeros(b, dtype=np.int64), any_inner=off, away=zero)
+
+
+def _repel(idx: np.ndarray, enc: Encounter, av: AvoidanceConfig) -> Repelled:
     """Eq. 8 for the latched tracks only: ``idx`` are their flat (lane-major) indices.
 
-    Returns 1-D arrays over those tracks: (lane, side, frx, fry, acting, inner, d̂x, d̂y,
-    d). Latched tracks are few (most lanes have none at any step), so working on them
-    alone instead of on all B x K slots is what keeps the step within its budget. A new
-    side comes from ĝ alone (``swirl_side: goal``) or from the CPA with the track's
-    velocity (``cpa``, fields.cpa_swirl_side); a frozen one is kept.
+    Latched tracks are few (most lanes have none at any step), so working on them alone
+    instead of on all B x K slots is what keeps the step within its budget. A new side
+    comes from ĝ alone (``swirl_side: goal``) or from the CPA with the track's velocity
+    (``cpa``, fields.cpa_swirl_side); a frozen one is kept.
     """
-    lane = idx // k
-    gxl, gyl = gx.take(lane), gy.take(lane)
-    dx, dy, d = obstacle_geometry(dpx.ravel().take(idx), dpy.ravel().take(idx),
-                                  thr.distance.ravel().take(idx), radius.ravel().take(idx),
-                                  gxl, gyl)
-    fro = frozen.ravel().take(idx)
+    thr = enc.threats
+    lane = idx // enc.frozen.shape[1]
+    gxl, gyl = enc.gx.take(lane), enc.gy.take(lane)
+    radius = thr.radius.ravel().take(idx)
+    dx, dy, d = obstacle_geometry(thr.dpx.ravel().take(idx), thr.dpy.ravel().take(idx),
+                                  thr.distance.ravel().take(idx), radius, gxl, gyl)
+    fro = enc.frozen.ravel().take(idx)
     if av.swirl_side == "cpa":
-        xs, ps = tracks.x.reshape(-1, 4), tracks.P.reshape(-1, 16)  # P_v: [1,1] [1,3] [3,3]
+        xs, ps = enc.tracks.x.reshape(-1, 4), enc.tracks.P.reshape(-1, 16)  # P_v: [1,1] [1,3] [3,3]
         vx, vy = significant_velocity(xs[:, 1].take(idx), xs[:, 3].take(idx),
                                       ps[:, 5].take(idx), ps[:, 7].take(idx),
                                       ps[:, 15].take(idx))
-        fresh = cpa_swirl_side(gxl, gyl, speed.take(lane), vx, vy, dx, dy,
+        fresh = cpa_swirl_side(gxl, gyl, enc.speed.take(lane), vx, vy, dx, dy,
                                thr.distance.ravel().take(idx),
-                               radius.ravel().take(idx) + av.r_s_m, av.head_on_side)
+                               radius + av.r_s_m, av.head_on_side)
     else:
         fresh = swirl_side(gxl, gyl, dx, dy, av.head_on_side)
     side = np.where(fro != 0.0, fro, fresh)
     frx, fry, acting, inner = repulsive(dx, dy, d, side, gxl, gyl, np.True_, av)
-    return lane, side, frx, fry, acting, inner, dx, dy, d
+    return Repelled(lane=lane, side=side, frx=frx, fry=fry, acting=acting, inner=inner,
+                    dx=dx, dy=dy, d=d)
 
 
 def _dense(b: int, k: int, idx: np.ndarray, values: np.ndarray, fill: float | bool) -> np.ndarray:
@@ -124,36 +174,33 @@ def _dense(b: int, k: int, idx: np.ndarray, values: np.ndarray, fill: float | bo
     return out.reshape(b, k)
 
 
-def _repulsion(idx: np.ndarray, thr: ThreatBatch, frozen: np.ndarray, dpx: np.ndarray,
-               dpy: np.ndarray, radius: np.ndarray, gx: np.ndarray, gy: np.ndarray,
-               speed: np.ndarray, tracks: TrackBatch, av: AvoidanceConfig
-               ) -> tuple[np.ndarray, ...]:
+def _repulsion(idx: np.ndarray, enc: Encounter, av: AvoidanceConfig) -> Repulsion:
     """Σ f_rep per lane and what follows from it, for the latched tracks ``idx``.
 
-    Returns (Σfrx, Σfry, side (B, K), engaged, driver slot, inner?, away course), all per
-    lane except ``side``. Sums are per lane in slot order (bincount adds in index order),
-    so they do not depend on the batch.
+    Sums are per lane in slot order (bincount adds in index order), so they do not depend
+    on the batch.
     """
-    b, k = frozen.shape
-    lane, side, frx, fry, acting, inner, dx, dy, d = _repel(idx, k, thr, frozen, dpx, dpy,
-                                                            radius, gx, gy, speed, tracks, av)
-    acting_bk = _dense(b, k, idx, acting, False)
+    b, k = enc.frozen.shape
+    r = _repel(idx, enc, av)
+    acting_bk = _dense(b, k, idx, r.acting, False)
     engaged = any_k(acting_bk)
-    if np.count_nonzero(acting) > np.count_nonzero(engaged):  # some lane has a choice
-        slot, _ = most_urgent(acting_bk, thr.conflict, thr.t_cpa, thr.d_cpa)
+    if np.count_nonzero(r.acting) > np.count_nonzero(engaged):  # some lane has a choice
+        slot, _ = most_urgent(acting_bk, enc.threats)
     else:
         slot = first_k(acting_bk)
     any_inner = np.zeros(b, dtype=bool)
     away = np.zeros(b)
-    if inner.any():  # "infinite" zone: straight away from the nearest obstacle inside R_c
-        d_in = _dense(b, k, idx, np.where(inner, d, np.inf), np.inf)
+    if r.inner.any():  # "infinite" zone: straight away from the nearest obstacle inside R_c
+        d_in = _dense(b, k, idx, np.where(r.inner, r.d, np.inf), np.inf)
         near = first_k(d_in == min_k(d_in)[:, None])
         any_inner = any_k(d_in < np.inf)
-        away = np.arctan2(pick(_dense(b, k, idx, dy, 0.0), near),
-                          pick(_dense(b, k, idx, dx, 0.0), near))
+        away = np.arctan2(pick(_dense(b, k, idx, r.dy, 0.0), near),
+                          pick(_dense(b, k, idx, r.dx, 0.0), near))
         slot = np.where(any_inner, near, slot)
-    return (np.bincount(lane, frx, minlength=b), np.bincount(lane, fry, minlength=b),
-            _dense(b, k, idx, side, 0.0), engaged, slot, any_inner, away)
+    return Repulsion(frx=np.bincount(r.lane, r.frx, minlength=b),
+                     fry=np.bincount(r.lane, r.fry, minlength=b),
+                     side=_dense(b, k, idx, r.side, 0.0), engaged=engaged, slot=slot,
+                     any_inner=any_inner, away=away)
 
 
 def guidance_step(state: AvoidState, ego: EgoBatch, tracks: TrackBatch, path: PathBatch,
@@ -170,34 +217,26 @@ def guidance_step(state: AvoidState, ego: EgoBatch, tracks: TrackBatch, path: Pa
     fax, fay = attractive(px, py, pcx, pcy, lx, ly, has_next, av.alpha_pf)
     gx, gy, _ = unit_xy(fax, fay, hx, hy)  # ĝ; the current heading if the field vanishes
 
-    x = tracks.x
     ids = tracks.track_id.astype(np.int64, copy=False)
     b, k = ids.shape
-    dpx, dpy = x[..., 0] - px[:, None], x[..., 2] - py[:, None]
-    radius = track_radius(tracks)
-    eligible = tracks.active & tracks.confirmed
-    thr = assess(dpx, dpy, x[..., 1] - (speed * hx)[:, None], x[..., 3] - (speed * hy)[:, None],
-                 radius, eligible, av, sensor_range_m)
-
+    thr = threats(ego, tracks, av, sensor_range_m)
     frozen = _frozen_side(state, ids)
-    latched = eligible & (thr.distance - radius < av.r_a_m) & (thr.conflict | (frozen != 0.0))
+    latched = (thr.eligible & (thr.distance - thr.radius < av.r_a_m)
+               & (thr.conflict | (frozen != 0.0)))
     idx = np.flatnonzero(latched)
     if idx.size:
-        frx, fry, side, engaged, slot, any_inner, away = _repulsion(
-            idx, thr, frozen, dpx, dpy, radius, gx, gy, speed, tracks, av)
+        rep = _repulsion(idx, Encounter(threats=thr, tracks=tracks, frozen=frozen, gx=gx,
+                                        gy=gy, speed=speed), av)
     else:  # nothing latched in any lane: the attraction alone (same arithmetic below)
-        frx = fry = away = np.zeros(b)
-        side = np.zeros((b, k))
-        engaged = any_inner = np.zeros(b, dtype=bool)
-        slot = np.zeros(b, dtype=np.int64)
-    fx, fy, _ = unit_xy(fax + frx, fay + fry, hx, hy)
-    course_cmd = np.where(any_inner, away, np.arctan2(fy, fx))
+        rep = Repulsion.none(b, k)
+    fx, fy, _ = unit_xy(fax + rep.frx, fay + rep.fry, hx, hy)
+    course_cmd = np.where(rep.any_inner, rep.away, np.arctan2(fy, fx))
     course_cmd = np.where(np.isfinite(course_cmd), course_cmd, heading)
 
     turn_rate, course = limit_turn(heading, course_cmd, dt, cfg.airframe.max_yaw_rate_rad_s)
     guidance = Guidance(course=course, turn_rate=turn_rate,
-                        roll=coordinated_roll(turn_rate, speed), engaged=engaged,
-                        track_id=np.where(engaged, pick(ids, slot), -1))
-    new_state = AvoidState(waypoint=wp, swirl_side=side,
+                        roll=coordinated_roll(turn_rate, speed), engaged=rep.engaged,
+                        track_id=np.where(rep.engaged, pick(ids, rep.slot), -1))
+    new_state = AvoidState(waypoint=wp, swirl_side=rep.side,
                            swirl_track=np.where(latched, ids, -1))
     return guidance, new_state
