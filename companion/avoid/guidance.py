@@ -27,6 +27,7 @@ to 1-D; most lanes have none at any step). There is no loop over lanes or tracks
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -84,8 +85,7 @@ def _frozen_side(state: AvoidState, ids: np.ndarray) -> np.ndarray:
     return out
 
 
-@dataclass(frozen=True)
-class Encounter:
+class Encounter(NamedTuple):
     """What Eq. 8 reads: the threats (with their geometry), the tracks, ``frozen`` (B, K)
     each slot's frozen side (0: none), ĝ = (``gx``, ``gy``) (B,) and ``speed`` (B,) V."""
 
@@ -97,8 +97,7 @@ class Encounter:
     speed: np.ndarray
 
 
-@dataclass(frozen=True)
-class Repelled:
+class Repelled(NamedTuple):
     """Eq. 8 for the latched tracks only, 1-D over them: their ``lane``, swirl ``side``,
     force (``frx``, ``fry``), whether it ``acting`` and in the ``inner`` zone, unit d0
     (``dx``, ``dy``) and the distance ``d`` to the surface."""
@@ -114,8 +113,7 @@ class Repelled:
     d: np.ndarray
 
 
-@dataclass(frozen=True)
-class Repulsion:
+class Repulsion(NamedTuple):
     """Σ f_rep per lane and what follows from it: ``frx``, ``fry``, ``engaged``, the
     driving ``slot``, ``any_inner`` and the ``away`` course (B,), and ``side`` (B, K)."""
 

@@ -32,6 +32,7 @@ a batch identical to lane k run alone.
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from typing import NamedTuple
 
 import numpy as np
 
@@ -126,7 +127,7 @@ def _greedy_rounds(cost: np.ndarray) -> np.ndarray:
     return out
 
 
-@dataclass
+@dataclass(slots=True)
 class TrackPlanes:
     """The track state one step works on: a ``TrackerState``'s arrays as element planes.
 
@@ -182,8 +183,7 @@ class TrackPlanes:
 _FILLER = DetectionPlanes(0.0, 0.0, 1.0, 0.0, 0.0, 1.0, np.nan)
 
 
-@dataclass(frozen=True)
-class Detections:
+class Detections(NamedTuple):
     """This step's detections as the stages read them: (Mc, B) planes, lanes last.
 
     Only the Mc columns that hold a detection in some lane are kept (LIDAR frames have
@@ -224,8 +224,7 @@ def predict(X: np.ndarray, P: np.ndarray, dt: float, sigma_accel_mps2: float,
     return X, P
 
 
-@dataclass(frozen=True)
-class Gated:
+class Gated(NamedTuple):
     """The gated (slot, column, lane) pairs as flat lists, with their d² (few per lane)."""
 
     k: np.ndarray
@@ -317,8 +316,7 @@ def associate(g: Gated, sensor: np.ndarray, n_sensors: int, K: int) -> np.ndarra
     return assoc
 
 
-@dataclass(frozen=True)
-class Association:
+class Association(NamedTuple):
     """An (S, K, B) association as flat lists of its (sensor, lane, slot) entries.
 
     Entries are few (about one per track), so the updater works on these, not on
@@ -394,8 +392,7 @@ def _weighted_fusion(planes: DetectionPlanes, assoc: Association, meas: np.ndarr
     return DetectionPlanes(*fused.reshape(len(_FILLER), B, K))
 
 
-@dataclass(frozen=True)
-class UpdaterConfig:
+class UpdaterConfig(NamedTuple):
     """What the updater reads of ``cfg.fusion``."""
 
     fusion_mode: str
@@ -463,8 +460,7 @@ def update(tp: TrackPlanes, assoc: Association, dets: Detections, ego: EgoBatch,
     tp.last_update = np.where(assoc.updated, t, tp.last_update)
 
 
-@dataclass(frozen=True)
-class MaintainerConfig:
+class MaintainerConfig(NamedTuple):
     """What the maintainer reads of ``cfg.fusion``: M-of-N and the deletion age."""
 
     confirm_m: int
@@ -515,8 +511,7 @@ def unexplained(dets: Detections, assoc: Association, gated: Gated) -> np.ndarra
     return cand
 
 
-@dataclass(frozen=True)
-class InitiatorConfig:
+class InitiatorConfig(NamedTuple):
     """What the initiator reads of ``cfg.fusion``."""
 
     gate_chi2: float
