@@ -15,6 +15,7 @@ rather than mutating their inputs.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -27,10 +28,17 @@ class EgoBatch:
     heading: np.ndarray  # (B,) rad, course over ground
     speed: np.ndarray  # (B,) m/s
 
+    @cached_property
+    def heading_unit(self) -> tuple[np.ndarray, np.ndarray]:
+        """(cos ψ, sin ψ), each (B,): worked out once per EgoBatch, which fusion and
+        guidance share in a step (arrays are never changed in place, so it cannot go
+        stale)."""
+        return np.cos(self.heading), np.sin(self.heading)
+
     @property
     def vel(self) -> np.ndarray:
         """(B, 2) ground velocity."""
-        return self.speed[:, None] * np.stack([np.cos(self.heading), np.sin(self.heading)], -1)
+        return self.speed[:, None] * np.stack(self.heading_unit, -1)
 
     @property
     def size(self) -> int:

@@ -110,11 +110,12 @@ def threats(ego: EgoBatch, tracks: TrackBatch, av: AvoidanceConfig,
     no square root).
     """
     x, pos, speed = tracks.x, ego.pos, ego.speed
+    hx, hy = ego.heading_unit
     dpx, dpy = x[..., 0] - pos[:, 0][:, None], x[..., 2] - pos[:, 1][:, None]
     radius = track_radius(tracks)
     eligible = tracks.active & tracks.confirmed
-    t, d, dist, dv2 = _cpa_xy(dpx, dpy, x[..., 1] - (speed * np.cos(ego.heading))[:, None],
-                              x[..., 3] - (speed * np.sin(ego.heading))[:, None])
+    t, d, dist, dv2 = _cpa_xy(dpx, dpy, x[..., 1] - (speed * hx)[:, None],
+                              x[..., 3] - (speed * hy)[:, None])
     r_conf = av.r_s_m + radius
     rng = np.asarray(sensor_range_m, dtype=float).reshape(-1, 1)
     reach = t * t

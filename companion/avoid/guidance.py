@@ -208,7 +208,7 @@ def guidance_step(state: AvoidState, ego: EgoBatch, tracks: TrackBatch, path: Pa
     av = cfg.avoidance
     pos, heading, speed = ego.pos, ego.heading, ego.speed
     px, py = pos[:, 0], pos[:, 1]
-    hx, hy = np.cos(heading), np.sin(heading)
+    hx, hy = ego.heading_unit
 
     wp = advance(path, state.waypoint, pos, waypoint_radius(cfg, speed))
     pcx, pcy, lx, ly, has_next = legs(path, wp)
