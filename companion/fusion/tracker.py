@@ -407,6 +407,29 @@ class UpdaterConfig(NamedTuple):
                    diameter_gain(f.diameter_p, f.diameter_n))
 
 
+def _smoothed_weights(tp: TrackPlanes, assoc: Association, z_rel: np.ndarray,
+                      var_e: np.ndarray, vel: np.ndarray, t: float,
+                      c: UpdaterConfig) -> np.ndarray:
+    """A copy of ``tp.mem_w`` with each entry's smoothed differential weight updated from the
+    sensor's memory (entries the sensor has not seen before keep theirs: NaN)."""
+    S = tp.mem_w.shape[0]
+    e, e_bk, e_b = assoc.e, assoc.e_bk, assoc.e_b
+    mem_w = np.array(tp.mem_w)  # sensor-major copy, updated in place below
+    with np.errstate(invalid="ignore"):
+        dt_e = t - tp.mem_t.ravel().take(e)
+        j = np.flatnonzero(dt_e > 0.0)  # entries this sensor has seen before
+    je, jbk, jb = e[j], e_bk[j], e_b[j]
+    old_z = tp.mem_z.reshape(2, S * tp.mem_w[0].size)
+    w = differential_weight_planes(z_rel[0, j] - old_z[0].take(je),
+                                   z_rel[1, j] - old_z[1].take(je),
+                                   tp.X[1].ravel().take(jbk) - vel[jb, 0],
+                                   tp.X[3].ravel().take(jbk) - vel[jb, 1], dt_e[j], var_e[j],
+                                   tp.mem_var.ravel().take(je), c.reference_sigma_mps)
+    flat_w = mem_w.reshape(-1)
+    flat_w[je] = smooth_weight(flat_w[je], w, c.weight_smoothing)
+    return mem_w
+
+
 def update(tp: TrackPlanes, assoc: Association, dets: Detections, ego: EgoBatch, t: float,
            c: UpdaterConfig) -> None:
     """Updater: fuse each slot's associated detections into its track (in place on ``tp``).
@@ -418,39 +441,27 @@ def update(tp: TrackPlanes, assoc: Association, dets: Detections, ego: EgoBatch,
     are remembered per sensor, and updated slots get ``last_update = t``.
     """
     S, B, K = tp.mem_w.shape
-    n = B * K
-    e, e_s, e_bk, e_b = assoc.e, assoc.e_s, assoc.e_bk, assoc.e_b
+    e, e_b = assoc.e, assoc.e_b
     meas = np.empty((len(_FILLER), e.size))
     for p, out in zip(dets.planes, meas, strict=True):
         p.ravel().take(assoc.src, out=out)
     z_rel = np.stack([meas[0] - ego.pos[e_b, 0], meas[1] - ego.pos[e_b, 1]])
     var_e = 0.5 * (meas[2] + meas[5])
     X, P, diam, known = tp.X, tp.P, tp.diameter, tp.known
-    mem_w = np.array(tp.mem_w)  # sensor-major copy, updated in place below
     if c.fusion_mode == "weighted":
-        with np.errstate(invalid="ignore"):
-            dt_e = t - tp.mem_t.ravel().take(e)
-            j = np.flatnonzero(dt_e > 0.0)  # entries this sensor has seen before
-        je, jbk, jb = e[j], e_bk[j], e_b[j]
-        vel = ego.vel
-        old_z = tp.mem_z.reshape(2, S * n)
-        w = differential_weight_planes(z_rel[0, j] - old_z[0].take(je),
-                                       z_rel[1, j] - old_z[1].take(je),
-                                       X[1].ravel().take(jbk) - vel[jb, 0],
-                                       X[3].ravel().take(jbk) - vel[jb, 1], dt_e[j], var_e[j],
-                                       tp.mem_var.ravel().take(je), c.reference_sigma_mps)
-        flat_w = mem_w.reshape(S * n)
-        flat_w[je] = smooth_weight(flat_w[je], w, c.weight_smoothing)
+        mem_w = _smoothed_weights(tp, assoc, z_rel, var_e, ego.vel, t, c)
         fused = _weighted_fusion(dets.planes, assoc, meas, mem_w, c.weight_tau)
         X, P = kalman.update_planes(X, P, fused.measurement, assoc.updated)
         diam, known = filter_diameter(diam, known, fused.diameter, c.diameter_gain)
     else:
+        mem_w = np.array(tp.mem_w)  # unchanged, but the initiator writes into it
         for s in range(S):
-            mine = e_s == s
-            one = _scatter(meas[:, mine], e_bk[mine], (B, K))
+            mine = assoc.e_s == s
+            one = _scatter(meas[:, mine], assoc.e_bk[mine], (B, K))
             X, P = kalman.update_planes(X, P, one.measurement, assoc.has[s])
             diam, known = filter_diameter(diam, known, one.diameter, c.diameter_gain)
     tp.X, tp.P, tp.diameter, tp.known, tp.mem_w = X, P, diam, known, mem_w
+    n = B * K
     tp.mem_z = np.array(tp.mem_z)
     tp.mem_z.reshape(2, S * n)[:, e] = z_rel
     tp.mem_var = np.array(tp.mem_var)
