@@ -154,3 +154,12 @@ def test_stale_frames_give_no_detections_and_bad_frames_raise():
         frames_to_detections([replace(frame, ranges=np.array([20.0, 20.0]))], ego, CFG)
     with pytest.raises(ValueError, match="outside the layout"):
         frames_to_detections([replace(frame, sensor_index=7)], ego, CFG)
+
+
+def test_ego_heading_unit_is_the_heading_and_is_shared():
+    e = EgoBatch(pos=np.zeros((3, 2)), heading=np.array([0.0, 1.0, -2.5]), speed=np.full(3, 4.0))
+    c, s = e.heading_unit
+    np.testing.assert_array_equal(c, np.cos(e.heading))
+    np.testing.assert_array_equal(s, np.sin(e.heading))
+    assert e.heading_unit is e.heading_unit  # worked out once per EgoBatch
+    np.testing.assert_array_equal(e.vel, 4.0 * np.stack([c, s], -1))

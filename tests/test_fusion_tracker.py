@@ -178,3 +178,15 @@ def test_inputs_are_not_mutated():
 def test_fusion_config_defaults_are_the_spec():
     f = FusionConfig()
     assert (f.gate_chi2, f.confirm_m, f.confirm_n, f.delete_after_s) == (9.21, 2, 3, 1.0)
+
+
+def test_a_detection_inside_a_gate_but_not_taken_starts_no_track():
+    """The initiator's candidates (``unexplained``): a second detection of the same sensor
+    inside a confirmed track's gate is not associated (one per track and sensor) and does
+    not start a track either; one outside every gate does."""
+    st = run_target(10, (40.0, 0.0), (0.0, 0.0), sigma=0.3)[-1]
+    assert st.tracks.active[0].sum() == 1 and st.tracks.confirmed[0].any()
+    inside = tracker_step(st, dets([(40.0, 0.0), (40.0, 0.4)], 0.3), ego(), 1.0, CFG)
+    assert inside.tracks.active[0].sum() == 1
+    outside = tracker_step(st, dets([(40.0, 0.0), (40.0, 9.0)], 0.3), ego(), 1.0, CFG)
+    assert outside.tracks.active[0].sum() == 2
