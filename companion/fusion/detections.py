@@ -73,6 +73,11 @@ class DetectionPlanes(NamedTuple):
         return Measurement(*self[:6])
 
 
+#: What a detection column that holds nothing carries: z = 0, R = I, no size. Finite where
+#: the arithmetic reads it, so nothing downstream warns; only ``valid`` says what is real.
+FILLER = DetectionPlanes(0.0, 0.0, 1.0, 0.0, 0.0, 1.0, np.nan)
+
+
 def _check_frame(frame: SensorFrameBatch, B: int, n_sensors: int) -> None:
     if frame.kind not in SENSOR_KINDS:
         raise ValueError(f"sensor frame kind {frame.kind!r} is not one of {SENSOR_KINDS}")
@@ -192,10 +197,10 @@ def frames_to_detections(frames: Sequence[SensorFrameBatch], ego: EgoBatch,
         buf[_R + 3, sl] = r11
         buf[_D, sl] = diam
         buf[_RANGE, sl] = np.sqrt(x * x + y * y)  # hypot is ~10x slower; metres never overflow
-        # Finite filler where there is no detection (z = 0, R = I; NaN size and range).
+        # FILLER where there is no detection (and a NaN range).
         invalid = ~v
-        for plane, fill in ((_Z, 0.0), (_Z + 1, 0.0), (_R, 1.0), (_R + 1, 0.0), (_R + 2, 0.0),
-                            (_R + 3, 1.0), (_D, np.nan), (_RANGE, np.nan)):
+        for plane, fill in zip((_Z, _Z + 1, _R, _R + 1, _R + 2, _R + 3, _D, _RANGE),
+                               (*FILLER, np.nan), strict=True):
             np.copyto(buf[plane, sl], fill, where=invalid)
     R = buf[_R:_R + 4].reshape(2, 2, M, B).transpose(3, 2, 0, 1)
     return DetectionBatch(z=buf[_Z:_Z + 2].transpose(2, 1, 0), R=R, diameter=buf[_D].T,

@@ -39,7 +39,7 @@ import numpy as np
 from companion.batch import EgoBatch, TrackBatch
 from companion.config import Config, FusionConfig
 from companion.fusion import kalman
-from companion.fusion.detections import DetectionBatch, DetectionPlanes
+from companion.fusion.detections import FILLER, DetectionBatch, DetectionPlanes
 from companion.fusion.diameter import diameter_gain, filter_diameter
 from companion.fusion.weighted import (
     differential_weight_planes,
@@ -178,11 +178,6 @@ class TrackPlanes:
                        mem_t=_lane_major(self.mem_t), mem_w=_lane_major(self.mem_w))
 
 
-#: The filler of a detection column that holds nothing: z = 0, R = I, no size (finite
-#: where the arithmetic needs it, so nothing warns).
-_FILLER = DetectionPlanes(0.0, 0.0, 1.0, 0.0, 0.0, 1.0, np.nan)
-
-
 class Detections(NamedTuple):
     """This step's detections as the stages read them: (Mc, B) planes, lanes last.
 
@@ -204,7 +199,7 @@ def detection_planes(det: DetectionBatch) -> Detections:
     cols = np.flatnonzero(valid.any(axis=1))
     B = valid.shape[1]
     if cols.size == 0:  # one filler column keeps the shapes uniform; nothing is valid
-        return Detections(DetectionPlanes(*(np.full((1, B), v) for v in _FILLER)),
+        return Detections(DetectionPlanes(*(np.full((1, B), v) for v in FILLER)),
                           np.zeros((1, B), bool), np.full((1, B), -1, np.int64))
     planes = [det.z[..., 0].T, det.z[..., 1].T, det.R[..., 0, 0].T, det.R[..., 0, 1].T,
               det.R[..., 1, 0].T, det.R[..., 1, 1].T, det.diameter.T]
@@ -351,10 +346,10 @@ class Association(NamedTuple):
 
 def _scatter(values: np.ndarray, bk: np.ndarray, shape: tuple[int, int]) -> DetectionPlanes:
     """(B, K) planes holding ``values`` (7, m) at flat slots ``bk``, the filler elsewhere."""
-    out = np.empty((len(_FILLER), shape[0] * shape[1]))
-    out[...] = np.array(_FILLER)[:, None]
+    out = np.empty((len(FILLER), shape[0] * shape[1]))
+    out[...] = np.array(FILLER)[:, None]
     out[:, bk] = values
-    return DetectionPlanes(*out.reshape(len(_FILLER), *shape))
+    return DetectionPlanes(*out.reshape(len(FILLER), *shape))
 
 
 def _weighted_fusion(planes: DetectionPlanes, assoc: Association, meas: np.ndarray,
@@ -372,24 +367,24 @@ def _weighted_fusion(planes: DetectionPlanes, assoc: Association, meas: np.ndarr
     single = count[e_bk] == 1
     pick = np.zeros(B * K, np.int64)  # column 0 (finite) where no single entry
     pick[e_bk[single]] = src[single]
-    fused = np.empty((len(_FILLER), B * K))
+    fused = np.empty((len(FILLER), B * K))
     for p, out in zip(planes, fused, strict=True):
         p.ravel().take(pick, out=out)
-    np.copyto(fused[6], np.nan, where=count == 0)
+    np.copyto(fused[6], np.nan, where=count == 0)  # plane 6: the diameter, no size
     many = np.flatnonzero(count > 1)
     if many.size:
         where = np.full(B * K, -1, np.int64)
         where[many] = np.arange(many.size)
         group = ~single
         col = where[e_bk[group]]
-        sub = np.empty((len(_FILLER), S, many.size))
-        sub[...] = np.array(_FILLER)[:, None, None]
+        sub = np.empty((len(FILLER), S, many.size))
+        sub[...] = np.array(FILLER)[:, None, None]
         sub[:, e_s[group], col] = meas[:, group]
         present = np.zeros((S, many.size), bool)
         present[e_s[group], col] = True
         a = sensor_coefficients(wbar.reshape(S, B * K)[:, many], present, tau)
         fused[:, many] = fuse_planes(DetectionPlanes(*sub), a)
-    return DetectionPlanes(*fused.reshape(len(_FILLER), B, K))
+    return DetectionPlanes(*fused.reshape(len(FILLER), B, K))
 
 
 class UpdaterConfig(NamedTuple):
@@ -442,7 +437,7 @@ def update(tp: TrackPlanes, assoc: Association, dets: Detections, ego: EgoBatch,
     """
     S, B, K = tp.mem_w.shape
     e, e_b = assoc.e, assoc.e_b
-    meas = np.empty((len(_FILLER), e.size))
+    meas = np.empty((len(FILLER), e.size))
     for p, out in zip(dets.planes, meas, strict=True):
         p.ravel().take(assoc.src, out=out)
     z_rel = np.stack([meas[0] - ego.pos[e_b, 0], meas[1] - ego.pos[e_b, 1]])
