@@ -23,6 +23,7 @@ Conventions (docs/avoidance.md):
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 
@@ -135,10 +136,20 @@ def cpa_swirl_side(gx: np.ndarray, gy: np.ndarray, speed: np.ndarray, vox: np.nd
     return np.where(behind, -side, side)
 
 
+class Repulsive(NamedTuple):
+    """Eq. 8 per obstacle: the force (``fx``, ``fy``), whether it is ``acting`` and whether
+    the obstacle is in the ``inner`` ("infinite", d ≤ R_c) zone."""
+
+    fx: np.ndarray
+    fy: np.ndarray
+    acting: np.ndarray
+    inner: np.ndarray
+
+
 def repulsive(dx: np.ndarray, dy: np.ndarray, d: np.ndarray, side: np.ndarray,
-              gx: np.ndarray, gy: np.ndarray, eligible: np.ndarray, av: AvoidanceConfig
-              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Eq. 8 zones for every eligible obstacle: (frx, fry, acting, inner).
+              gx: np.ndarray, gy: np.ndarray, eligible: np.ndarray,
+              av: AvoidanceConfig) -> Repulsive:
+    """Eq. 8 zones for every eligible obstacle (``Repulsive``).
 
     Zero when d ≥ R_a or θ = ∠(ĝ, d0) ≤ θ_c (cut-off: obstacle abeam or behind); S_m s
     for d ≤ R_s, decaying linearly to 0 at R_a; s = σ (−d̂y, d̂x). ``inner`` marks
@@ -150,7 +161,7 @@ def repulsive(dx: np.ndarray, dy: np.ndarray, d: np.ndarray, side: np.ndarray,
     ramp = np.minimum((av.r_a_m - d) * (1.0 / (av.r_a_m - av.r_s_m)), 1.0)
     gain = ramp * side * acting
     gain *= av.swirl_gain
-    return -gain * dy, gain * dx, acting, acting & (d <= av.r_c_m)
+    return Repulsive(-gain * dy, gain * dx, acting, acting & (d <= av.r_c_m))
 
 
 def scaled_radii(airframe: Airframe, margin_m: float,

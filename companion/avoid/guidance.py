@@ -160,9 +160,9 @@ def _repel(idx: np.ndarray, enc: Encounter, av: AvoidanceConfig) -> Repelled:
     else:
         fresh = swirl_side(gxl, gyl, dx, dy, av.head_on_side)
     side = np.where(fro != 0.0, fro, fresh)
-    frx, fry, acting, inner = repulsive(dx, dy, d, side, gxl, gyl, np.True_, av)
-    return Repelled(lane=lane, side=side, frx=frx, fry=fry, acting=acting, inner=inner,
-                    dx=dx, dy=dy, d=d)
+    push = repulsive(dx, dy, d, side, gxl, gyl, np.True_, av)
+    return Repelled(lane=lane, side=side, frx=push.fx, fry=push.fy, acting=push.acting,
+                    inner=push.inner, dx=dx, dy=dy, d=d)
 
 
 def _dense(b: int, k: int, idx: np.ndarray, values: np.ndarray, fill: float | bool) -> np.ndarray:
@@ -211,8 +211,8 @@ def guidance_step(state: AvoidState, ego: EgoBatch, tracks: TrackBatch, path: Pa
     hx, hy = ego.heading_unit
 
     wp = advance(path, state.waypoint, pos, waypoint_radius(cfg, speed))
-    pcx, pcy, lx, ly, has_next = legs(path, wp)
-    fax, fay = attractive(px, py, pcx, pcy, lx, ly, has_next, av.alpha_pf)
+    leg = legs(path, wp)
+    fax, fay = attractive(px, py, leg.x, leg.y, leg.ux, leg.uy, leg.has_next, av.alpha_pf)
     gx, gy, _ = unit_xy(fax, fay, hx, hy)  # ĝ; the current heading if the field vanishes
 
     ids = tracks.track_id.astype(np.int64, copy=False)

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import cached_property
+from typing import NamedTuple
 
 import numpy as np
 
@@ -77,16 +78,25 @@ def waypoint_radius(cfg: Config, speed: np.ndarray) -> np.ndarray:
     return np.maximum(cfg.avoidance.r_s_m, speed / cfg.airframe.max_yaw_rate_rad_s)
 
 
-def legs(path: PathBatch, index: np.ndarray
-         ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """(P_c x, y, unit leg P_c→P_n x, y, has_next) for the current index (B,).
+class Leg(NamedTuple):
+    """The current leg per lane (B,): waypoint P_c (``x``, ``y``), the unit leg P_c → P_n
+    (``ux``, ``uy``; 0 at the last waypoint) and whether P_n exists (``has_next``)."""
 
-    Components, not (B, 2) stacks: this runs every guidance step. At the last waypoint
-    the leg is 0 and has_next False.
+    x: np.ndarray
+    y: np.ndarray
+    ux: np.ndarray
+    uy: np.ndarray
+    has_next: np.ndarray
+
+
+def legs(path: PathBatch, index: np.ndarray) -> Leg:
+    """The ``Leg`` at the current waypoint index (B,).
+
+    Components, not (B, 2) stacks: this runs every guidance step.
     """
     x, y, lx, ly, _, _, real, base = path._table
     flat = base + index
-    return x.take(flat), y.take(flat), lx.take(flat), ly.take(flat), real.take(flat)
+    return Leg(x.take(flat), y.take(flat), lx.take(flat), ly.take(flat), real.take(flat))
 
 
 def advance(path: PathBatch, index: np.ndarray, pos: np.ndarray,
