@@ -13,7 +13,7 @@ are one array, never a loop. d_cpa is evaluated as ‖Δp + Δv t_cpa‖ (the ex
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -25,8 +25,7 @@ from companion.rowwise import any_k, first_k, min_k
 REL_SPEED2_EPS = 1e-12
 
 
-@dataclass(frozen=True)
-class ThreatBatch:
+class ThreatBatch(NamedTuple):
     """Per lane and track slot: the CPA figures and the conflict decision, all (B, K).
 
     ``eligible`` = active and confirmed (only those can be threats). ``distance`` is the
@@ -111,7 +110,7 @@ def threats(ego: EgoBatch, tracks: TrackBatch, av: AvoidanceConfig,
     """
     x, pos, speed = tracks.x, ego.pos, ego.speed
     hx, hy = ego.heading_unit
-    dpx, dpy = x[..., 0] - pos[:, 0][:, None], x[..., 2] - pos[:, 1][:, None]
+    dpx, dpy = x[..., 0] - pos[:, 0:1], x[..., 2] - pos[:, 1:2]
     radius = track_radius(tracks)
     eligible = tracks.active & tracks.confirmed
     t, d, dist, dv2 = _cpa_xy(dpx, dpy, x[..., 1] - (speed * hx)[:, None],

@@ -202,7 +202,7 @@ def update_planes(X: np.ndarray, P: np.ndarray, m: Measurement,
             Xj, Pj = joseph_planes(
                 np.stack([sub(X[i]) for i in range(4)]),
                 np.stack([np.stack([sub(P[i, j]) for j in range(4)]) for i in range(4)]),
-                Measurement(*(sub(v) for v in m)))
+                Measurement(*[sub(v) for v in m]))
             Xo.reshape(4, -1)[:, idx] = Xj
             Po.reshape(16, -1)[:, idx] = Pj.reshape(16, -1)
     return Xo, Po

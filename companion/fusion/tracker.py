@@ -199,13 +199,13 @@ def detection_planes(det: DetectionBatch) -> Detections:
     cols = np.flatnonzero(valid.any(axis=1))
     B = valid.shape[1]
     if cols.size == 0:  # one filler column keeps the shapes uniform; nothing is valid
-        return Detections(DetectionPlanes(*(np.full((1, B), v) for v in FILLER)),
+        return Detections(DetectionPlanes(*[np.full((1, B), v) for v in FILLER]),
                           np.zeros((1, B), bool), np.full((1, B), -1, np.int64))
     planes = [det.z[..., 0].T, det.z[..., 1].T, det.R[..., 0, 0].T, det.R[..., 0, 1].T,
               det.R[..., 1, 0].T, det.R[..., 1, 1].T, det.diameter.T]
     if cols.size < valid.shape[0]:
         planes, valid, sensor = [p[cols] for p in planes], valid[cols], sensor[cols]
-    return Detections(DetectionPlanes(*(np.ascontiguousarray(p) for p in planes)), valid,
+    return Detections(DetectionPlanes(*[np.ascontiguousarray(p) for p in planes]), valid,
                       sensor)
 
 
