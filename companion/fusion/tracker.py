@@ -538,6 +538,7 @@ def initiate(tp: TrackPlanes, cand: np.ndarray, dets: Detections, ego: EgoBatch,
     its first free slot: x at the detection with zero velocity, P from R and a velocity
     variance of ``max_obstacle_speed_mps``². The candidates within ``gate_chi2`` of it are
     struck, so one obstacle seen by several sensors in the same step starts one track.
+    Runs after ``update`` and ``maintain``: it writes into the arrays they made this step.
     """
     next_id = tp.next_id.copy()
     X, P, active, planes = tp.X, tp.P, tp.active, dets.planes
