@@ -147,7 +147,7 @@ class Repulsive(NamedTuple):
 
 
 def repulsive(dx: np.ndarray, dy: np.ndarray, d: np.ndarray, side: np.ndarray,
-              gx: np.ndarray, gy: np.ndarray, eligible: np.ndarray,
+              gx: np.ndarray, gy: np.ndarray, eligible: np.ndarray | np.bool_,
               av: AvoidanceConfig) -> Repulsive:
     """Eq. 8 zones for every eligible obstacle (``Repulsive``).
 

@@ -73,9 +73,10 @@ class DetectionPlanes(NamedTuple):
         return Measurement(*self[:6])
 
 
-#: What a detection column that holds nothing carries: z = 0, R = I, no size. Finite where
-#: the arithmetic reads it, so nothing downstream warns; only ``valid`` says what is real.
-FILLER = DetectionPlanes(0.0, 0.0, 1.0, 0.0, 0.0, 1.0, np.nan)
+#: What a detection column that holds nothing carries, in ``DetectionPlanes`` order: z = 0,
+#: R = I, no size. Finite where the arithmetic reads it, so nothing downstream warns; only
+#: ``valid`` says what is real.
+FILLER: tuple[float, ...] = (0.0, 0.0, 1.0, 0.0, 0.0, 1.0, np.nan)
 
 
 def _check_frame(frame: SensorFrameBatch, B: int, n_sensors: int) -> None:

@@ -317,8 +317,9 @@ class Association(NamedTuple):
     Entries are few (about one per track), so the updater works on these, not on
     (S, B, K): entry ``e`` (flat sensor-major (s, b, k) index), its sensor ``e_s``, flat
     slot ``e_bk`` = b·K + k and lane ``e_b``, and ``src``, the flat index of its detection
-    (column·B + lane) in the (Mc, B) planes. ``has`` (S, B, K) marks the entries, ``count``
-    (B·K) counts them per slot and ``updated`` (B, K) marks the slots that have one.
+    (column·B + lane) in the (Mc, B) planes. ``has`` (S, B, K) marks the entries,
+    ``per_slot`` (B·K) counts them per slot and ``updated`` (B, K) marks the slots that
+    have one.
     """
 
     has: np.ndarray
@@ -327,7 +328,7 @@ class Association(NamedTuple):
     e_bk: np.ndarray
     e_b: np.ndarray
     src: np.ndarray
-    count: np.ndarray
+    per_slot: np.ndarray
     updated: np.ndarray
 
     @classmethod
@@ -340,7 +341,7 @@ class Association(NamedTuple):
         e_b = e_bk // K
         count = np.bincount(e_bk, minlength=n)
         return cls(has=has, e=e, e_s=e_s, e_bk=e_bk, e_b=e_b,
-                   src=assoc[e_s, e_bk - e_b * K, e_b] * B + e_b, count=count,
+                   src=assoc[e_s, e_bk - e_b * K, e_b] * B + e_b, per_slot=count,
                    updated=(count > 0).reshape(B, K))
 
 
@@ -362,7 +363,7 @@ def _weighted_fusion(planes: DetectionPlanes, assoc: Association, meas: np.ndarr
     sensor's values exactly (1·z + 0·z' = z), so they are taken directly; the weights are
     only evaluated for the few tracks that several sensors saw this step.
     """
-    src, e_s, e_bk, count = assoc.src, assoc.e_s, assoc.e_bk, assoc.count
+    src, e_s, e_bk, count = assoc.src, assoc.e_s, assoc.e_bk, assoc.per_slot
     S, B, K = wbar.shape
     single = count[e_bk] == 1
     pick = np.zeros(B * K, np.int64)  # column 0 (finite) where no single entry

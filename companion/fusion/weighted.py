@@ -96,5 +96,5 @@ def fuse_planes(m: DetectionPlanes, a: np.ndarray) -> DetectionPlanes:
         diameter = np.where(total > 0.0, (ad * np.where(known, m.diameter, 0.0)).sum(axis=0)
                             / total, np.nan)
     return DetectionPlanes((a * m.z0).sum(axis=0), (a * m.z1).sum(axis=0),
-                           *((a2 * r).sum(axis=0) for r in (m.r00, m.r01, m.r10, m.r11)),
-                           diameter)
+                           (a2 * m.r00).sum(axis=0), (a2 * m.r01).sum(axis=0),
+                           (a2 * m.r10).sum(axis=0), (a2 * m.r11).sum(axis=0), diameter)
