@@ -13,12 +13,14 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
 from companion.batch import EgoBatch, SensorFrameBatch
 from companion.config import SENSOR_KINDS, Config
 from companion.fusion.conversions import polar_planes
+from companion.fusion.kalman import Measurement
 from companion.fusion.lidar import extract_circles
 
 
@@ -50,6 +52,31 @@ class DetectionBatch:
                                  f"got {np.shape(getattr(self, name))}")
         if self.looked is not None and np.shape(self.looked) != (B,):
             raise ValueError(f"DetectionBatch.looked must have shape ({B},)")
+
+
+class DetectionPlanes(NamedTuple):
+    """Detections as element planes of one shape: the position z, its covariance R and the
+    diameter (NaN = unknown). What the tracker gathers, scatters and fuses (one flat op
+    per plane); iterating gives the 7 planes in this order."""
+
+    z0: np.ndarray
+    z1: np.ndarray
+    r00: np.ndarray
+    r01: np.ndarray
+    r10: np.ndarray
+    r11: np.ndarray
+    diameter: np.ndarray
+
+    @property
+    def measurement(self) -> Measurement:
+        """The position part (z, R), what the Kalman update reads."""
+        return Measurement(*self[:6])
+
+
+#: What a detection column that holds nothing carries, in ``DetectionPlanes`` order: z = 0,
+#: R = I, no size. Finite where the arithmetic reads it, so nothing downstream warns; only
+#: ``valid`` says what is real.
+FILLER: tuple[float, ...] = (0.0, 0.0, 1.0, 0.0, 0.0, 1.0, np.nan)
 
 
 def _check_frame(frame: SensorFrameBatch, B: int, n_sensors: int) -> None:
@@ -171,10 +198,10 @@ def frames_to_detections(frames: Sequence[SensorFrameBatch], ego: EgoBatch,
         buf[_R + 3, sl] = r11
         buf[_D, sl] = diam
         buf[_RANGE, sl] = np.sqrt(x * x + y * y)  # hypot is ~10x slower; metres never overflow
-        # Finite filler where there is no detection (z = 0, R = I; NaN size and range).
+        # FILLER where there is no detection (and a NaN range).
         invalid = ~v
-        for plane, fill in ((_Z, 0.0), (_Z + 1, 0.0), (_R, 1.0), (_R + 1, 0.0), (_R + 2, 0.0),
-                            (_R + 3, 1.0), (_D, np.nan), (_RANGE, np.nan)):
+        for plane, fill in zip((_Z, _Z + 1, _R, _R + 1, _R + 2, _R + 3, _D, _RANGE),
+                               (*FILLER, np.nan), strict=True):
             np.copyto(buf[plane, sl], fill, where=invalid)
     R = buf[_R:_R + 4].reshape(2, 2, M, B).transpose(3, 2, 0, 1)
     return DetectionBatch(z=buf[_Z:_Z + 2].transpose(2, 1, 0), R=R, diameter=buf[_D].T,
