@@ -2,7 +2,7 @@
 
 Three parts, as on the bench (docs/companion.md "Tier 3"): ``sitl autopilot`` (its own
 process: JSBSim + the emulated ArduPlane on the wall clock, hosting the LW20/C emulator
-whose ranges are ray-cast from the vehicle's true pose, ``sitl/devices/lw20_truth.py``),
+whose ranges are ray-cast from the vehicle's true pose, ``sitl/mavsim/lw20_truth.py``),
 ``companion run --config FILE`` (its own process: the asyncio app with the real LW20
 driver on that pty and MAVLink over UDP), and this test between them as a UDP relay
 that parses every byte either way. The flight is the straight AUTO mission of
