@@ -184,3 +184,13 @@ def scripted_threat(monkeypatch) -> Threat:
 
     monkeypatch.setattr(core_module, "guidance_step", step)
     return threat
+
+
+def engaging(monkeypatch) -> tuple[Threat, ArduPilotLike, CompanionCore, float]:
+    """A core 3 s into a straight mission with the scripted threat just switched on."""
+    threat = scripted_threat(monkeypatch)
+    ap = ArduPilotLike(items((300.0, 600.0, 900.0)))
+    core = CompanionCore(CFG)
+    t = fly(ap, core, 0.0, 3.0)
+    threat.on = True
+    return threat, ap, core, t

@@ -20,10 +20,10 @@ from tests.companion_helpers import (
     LON0,
     M_PER_DEG_LAT,
     ArduPilotLike,
+    engaging,
     fly,
     items,
     msg,
-    scripted_threat,
 )
 
 
@@ -81,11 +81,7 @@ def test_time_boot_ms_backwards_is_a_reboot_and_a_small_step_back_is_dropped():
 
 
 def test_garbage_positions_mid_avoidance_never_steer_and_raise_the_failsafe(monkeypatch):
-    threat = scripted_threat(monkeypatch)
-    ap = ArduPilotLike(items((300.0, 600.0, 900.0)))
-    core = CompanionCore(CFG)
-    t = fly(ap, core, 0.0, 3.0)
-    threat.on = True
+    threat, ap, core, t = engaging(monkeypatch)
     t = fly(ap, core, t, 5.0)
     assert core.phase.value == "engaged"
     n_egos = len(threat.egos)

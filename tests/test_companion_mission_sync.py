@@ -13,7 +13,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from companion.core import CompanionCore
 from companion.link.mission import expected_total
-from tests.companion_helpers import CFG, ArduPilotLike, fly, items, msg, scripted_threat
+from tests.companion_helpers import CFG, ArduPilotLike, engaging, fly, items, msg
 
 
 def test_expected_total_excludes_home():
@@ -56,11 +56,7 @@ def test_a_repeated_identical_download_keeps_the_avoidance_state(monkeypatch):
 
 def test_an_engaged_encounter_keeps_its_waypoint_and_sides_across_a_same_mission_download(
         monkeypatch):
-    threat = scripted_threat(monkeypatch)
-    ap = ArduPilotLike(items((300.0, 600.0, 900.0)))
-    core = CompanionCore(CFG)
-    t = fly(ap, core, 0.0, 3.0)
-    threat.on = True
+    _, ap, core, t = engaging(monkeypatch)
     t = fly(ap, core, t, 5.0)
     assert core.phase.value == "engaged"
     before = core.avoid

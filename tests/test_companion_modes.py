@@ -9,31 +9,18 @@ from __future__ import annotations
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from companion.core import CompanionCore
 from tests.companion_helpers import (
     AUTO,
-    CFG,
     GUIDED,
-    ArduPilotLike,
+    engaging,
     fly,
     heartbeat,
-    items,
     msg,
-    scripted_threat,
 )
 
 
-def _engaged(monkeypatch):
-    threat = scripted_threat(monkeypatch)
-    ap = ArduPilotLike(items((300.0, 600.0, 900.0)))
-    core = CompanionCore(CFG)
-    t = fly(ap, core, 0.0, 3.0)
-    threat.on = True
-    return threat, ap, core, t
-
-
 def test_a_lost_guided_ack_with_the_autopilot_in_guided_steers(monkeypatch):
-    _threat, ap, core, t = _engaged(monkeypatch)
+    _threat, ap, core, t = engaging(monkeypatch)
     ap.lose_acks_until = t + 3.5  # the link drops right after the switch
     t = fly(ap, core, t, t + 6.0)
     assert ap.mode == GUIDED
@@ -41,7 +28,7 @@ def test_a_lost_guided_ack_with_the_autopilot_in_guided_steers(monkeypatch):
 
 
 def test_a_spoofed_denied_ack_does_not_strand_the_autopilot_in_guided(monkeypatch):
-    threat, ap, core, t = _engaged(monkeypatch)
+    threat, ap, core, t = engaging(monkeypatch)
 
     def spoof(out):
         replies = real(out)
@@ -60,7 +47,7 @@ def test_a_spoofed_denied_ack_does_not_strand_the_autopilot_in_guided(monkeypatc
 
 
 def test_refused_guided_retries_a_bounded_number_of_times_then_returns_to_auto(monkeypatch):
-    _threat, ap, core, t = _engaged(monkeypatch)
+    _threat, ap, core, t = engaging(monkeypatch)
     ap.deny_modes = 100
     t = fly(ap, core, t, t + 30.0)
     guided_requests = [m for _, m in ap.set_modes if m == GUIDED]
@@ -71,7 +58,7 @@ def test_refused_guided_retries_a_bounded_number_of_times_then_returns_to_auto(m
 
 
 def test_the_gcs_selecting_auto_mid_avoidance_ends_the_encounter(monkeypatch):
-    threat, ap, core, t = _engaged(monkeypatch)
+    threat, ap, core, t = engaging(monkeypatch)
     t = fly(ap, core, t, t + 2.0)
     assert core.phase.value == "engaged"
     ap.mode = AUTO  # the GCS switches the autopilot to AUTO
@@ -87,7 +74,7 @@ def test_the_gcs_selecting_auto_mid_avoidance_ends_the_encounter(monkeypatch):
 
 
 def test_one_spoofed_auto_heartbeat_neither_ends_nor_fights(monkeypatch):
-    _threat, ap, core, t = _engaged(monkeypatch)
+    _threat, ap, core, t = engaging(monkeypatch)
     t = fly(ap, core, t, t + 2.0)
     assert core.phase.value == "engaged"
     spoofed = [False]
@@ -105,7 +92,7 @@ def test_one_spoofed_auto_heartbeat_neither_ends_nor_fights(monkeypatch):
 
 
 def test_a_pilot_mode_while_engaging_ends_the_encounter(monkeypatch):
-    _threat, ap, core, t = _engaged(monkeypatch)
+    _threat, ap, core, t = engaging(monkeypatch)
     ap.deny_modes = 1  # the switch is refused ...
     t = fly(ap, core, t, t + 0.5)
     ap.mode = mav.PLANE_MODE_FLY_BY_WIRE_A  # ... and the pilot takes FBWA
@@ -114,7 +101,7 @@ def test_a_pilot_mode_while_engaging_ends_the_encounter(monkeypatch):
 
 
 def test_guided_seen_long_after_our_request_is_the_pilots(monkeypatch):
-    threat, ap, core, t = _engaged(monkeypatch)
+    threat, ap, core, t = engaging(monkeypatch)
     threat.on = False
     ap.mode = GUIDED  # a GCS "fly to here" without any request from the companion
     fly(ap, core, t, t + 5.0)
@@ -123,7 +110,7 @@ def test_guided_seen_long_after_our_request_is_the_pilots(monkeypatch):
 
 def test_an_accepted_hand_back_that_did_not_happen_is_sent_again(monkeypatch):
     """COMMAND_ACK names the command, not the mode: an ACCEPTED may not be our AUTO's."""
-    threat, ap, core, t = _engaged(monkeypatch)
+    threat, ap, core, t = engaging(monkeypatch)
     t = fly(ap, core, t, t + 2.0)
     assert core.phase.value == "engaged"
     real, skipped = ap._set_mode, []
