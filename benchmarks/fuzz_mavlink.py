@@ -364,6 +364,10 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     result = run(args.frames, args.seed, args.frames_per_step)
     emit(result, args.json)
+    if not result["engaged_steps"]:  # then unsafe_commands says nothing about steering
+        print("fuzz_mavlink: the companion never engaged, so no steering was fuzzed",
+              file=sys.stderr)
+        return 1
     return 1 if result["crashes"] or result["unsafe_commands"] else 0
 
 

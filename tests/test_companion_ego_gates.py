@@ -53,6 +53,26 @@ def test_out_of_range_home_and_position_are_counted_not_raised():
     assert ego.rejected == {"lat_lon_range": 3} and ego.ego(0.1) is None
 
 
+def test_a_spoofed_home_before_the_real_one_is_dropped_not_latched():
+    """Found by benchmarks/fuzz_mavlink.py: a random HOME_POSITION from the autopilot's ids
+    arrived first, became the origin, and every real fix was then "far from home"."""
+    ego = EgoTracker(1.0, max_speed_mps=36.0)
+    ego.on_message(_home(lat=-230_093_496, lon=1_201_916_917), 0.0)  # the fuzz's example
+    ego.on_message(_gpi(100, LAT0, LON0), 0.1)
+    assert ego.frame is None and ego.rejected == {"home_far_from_position": 1}
+    ego.on_message(_home(), 0.2)  # the real one, at the next HOME request
+    assert ego.frame is not None and ego.frame.lat0_deg == LAT0 / 1e7
+    assert ego.ego(0.2) is not None  # the pending fix is used at once
+
+
+def test_a_home_waits_for_a_position_that_agrees_with_it():
+    ego = EgoTracker(1.0, max_speed_mps=36.0)
+    ego.on_message(_home(), 0.0)
+    assert ego.frame is None  # no position yet to check it against
+    ego.on_message(_gpi(100, LAT0 + 1000, LON0), 0.1)  # 11 m north of home
+    assert ego.frame is not None and ego.rejected == {} and ego.ego(0.1) is not None
+
+
 def test_a_single_150_m_jump_is_rejected():
     ego = _tracker()
     for i in range(10):

@@ -11,7 +11,7 @@ the batch-1 ``EgoBatch`` of the core at the time the shell asks for (``ego(t)``)
   GLOBAL_POSITION_INT.hdg);
 - VFR_HUD's airspeed for the health report; HEARTBEAT's custom_mode (the flight mode);
   MISSION_CURRENT's seq (the item the autopilot flies to); HOME_POSITION latches the
-  origin of the local frame (``frames.LocalFrame``).
+  origin of the local frame (``frames.LocalFrame``), once a position fix agrees with it.
 
 ``ego(t)`` is None while the origin is unknown or the position is older than the
 timeout: the caller treats that as the "no ego state" failsafe.
@@ -163,6 +163,7 @@ class EgoTracker:
         self._candidate: _Fix | None = None  # the last rejected fix (a new consistent run?)
         self._boot_ms: int | None = None
         self._pending_fix: tuple[mav.MAVLink_message, float] | None = None
+        self._pending_home: mav.MAVLink_message | None = None  # until a position agrees
         self._yaw: tuple[float, float, float] | None = None  # (t, ENU yaw, ENU yaw rate)
         self.clock = BootClock()
 
@@ -193,10 +194,29 @@ class EgoTracker:
                     and abs(msg.latitude) < 890_000_000):  # the local frame's own bound
                 self._reject("lat_lon_range", t)
                 return
-            self.frame = LocalFrame.from_deg_e7(msg.latitude, msg.longitude)
-            if self._pending_fix is not None:
-                self._on_position(*self._pending_fix)
-                self._pending_fix = None
+            self._pending_home = msg
+            self._latch_home(t)
+
+    def _latch_home(self, t: float) -> None:
+        """Latch the origin from a HOME_POSITION that agrees with the aircraft's position.
+
+        The origin never moves once latched, and every fix farther than ``MAX_RANGE_M``
+        from it is refused; so one HOME_POSITION spoofed before the real one (the MAVLink
+        fuzz found it: a random home from the autopilot's own ids) would refuse every real
+        fix for good. A home is therefore taken only with a position fix within
+        ``MAX_RANGE_M`` of it; one that disagrees is counted (``home_far_from_position``)
+        and dropped, and the core's periodic HOME request brings the next one.
+        """
+        home, pending = self._pending_home, self._pending_fix
+        if home is None or pending is None:
+            return
+        self._pending_home = None
+        frame = LocalFrame.from_deg_e7(home.latitude, home.longitude)
+        if math.hypot(*frame.local_of_deg_e7(pending[0].lat, pending[0].lon)) > MAX_RANGE_M:
+            self._reject("home_far_from_position", t)
+            return
+        self.frame, self._pending_fix = frame, None
+        self._on_position(*pending)
 
     def _reject(self, reason: str, t: float) -> None:
         self.rejected[reason] = self.rejected.get(reason, 0) + 1
@@ -227,6 +247,7 @@ class EgoTracker:
             return
         if self.frame is None:
             self._pending_fix = (msg, t)  # kept until the origin is known
+            self._latch_home(t)
             return
         x, y = self.frame.local_of_deg_e7(msg.lat, msg.lon)
         vx, vy = ned_velocity_cm_to_enu(msg.vx, msg.vy)
