@@ -34,7 +34,7 @@ from typing import Any
 import can
 
 from sitl.devices.can_emulator import CanEmulator, serve
-from sitl.devices.t79_emulator import T79Emulator, TrueTarget
+from sitl.devices.t79_emulator import T79Emulator, TargetsFn, TrueTarget
 from sitl.devices.usharp_emulator import UsharpHubEmulator
 
 _OK, _BELL = b"\r", b"\a"
@@ -127,6 +127,11 @@ def _parse_args(argv: list[str] | None) -> argparse.Namespace:
     return p.parse_args(argv)
 
 
+def _targets_of(targets: dict[int, list[TrueTarget]], radar: int) -> TargetsFn:
+    """The truth one radar sees: its own targets from the command line, fixed in time."""
+    return lambda t: targets.get(radar, [])
+
+
 def main(argv: list[str] | None = None) -> int:
     """Serve the emulators on a fresh pty until stdin closes."""
     args = _parse_args(argv)
@@ -147,11 +152,16 @@ def main(argv: list[str] | None = None) -> int:
             targets.setdefault(radar, []).append(
                 TrueTarget(parts[0], math.radians(parts[1]), parts[2]))
         for radar in args.radar_id or [0]:
-            emulators.append(T79Emulator(endpoint, lambda t, r=radar: targets.get(r, []),
+            emulators.append(T79Emulator(endpoint, _targets_of(targets, radar),
                                          radar_id=radar, rate_hz=args.rate_hz))
     print(endpoint.slave_path, flush=True)
     stop = threading.Event()
-    threading.Thread(target=lambda: (sys.stdin.read(), stop.set()), daemon=True).start()
+
+    def _stop_at_eof() -> None:
+        sys.stdin.read()
+        stop.set()
+
+    threading.Thread(target=_stop_at_eof, daemon=True).start()
     serve(endpoint, emulators, stop)
     endpoint.shutdown()
     return 0

@@ -23,9 +23,10 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, fields, is_dataclass, replace
-from typing import TypeVar
+from typing import TYPE_CHECKING, TypeVar
 
 import numpy as np
+import numpy.typing as npt
 
 from companion.avoid.guidance import guidance_step, init_avoid_state
 from companion.avoid.limits import limit_turn
@@ -38,6 +39,9 @@ from companion.rowwise import any_k
 from sitl.fastsim.metrics import Zones, zones
 from sitl.fastsim.sensors import LaneNoise, SimSensor
 from sitl.fastsim.world import World, centre_distance
+
+if TYPE_CHECKING:
+    from _typeshed import DataclassInstance
 
 DEFAULT_DT = 0.05  # s: 20 Hz guidance; see sensors.py for how faster sensors are sampled
 # Retire finished lanes once no more than this fraction of the live batch is still needed:
@@ -71,7 +75,7 @@ class RunResult:
 
 DEFAULT_SETTINGS = SimSettings()
 
-T = TypeVar("T")
+T = TypeVar("T", bound="DataclassInstance")
 StepHook = Callable[[int, float, EgoBatch, TrackerState | None, Guidance], None]
 
 
@@ -104,7 +108,7 @@ def take_lanes(state: T, idx: np.ndarray) -> T:
     """The lanes ``idx`` of a batch dataclass (every array field has the lane axis first;
     nested batch dataclasses are cut too, other fields are kept)."""
     b = None
-    changes = {}
+    changes: dict[str, object] = {}
     for f in fields(state):
         v = getattr(state, f.name)
         if isinstance(v, np.ndarray):
@@ -114,7 +118,7 @@ def take_lanes(state: T, idx: np.ndarray) -> T:
                 raise TypeError(f"{type(state).__name__}.{f.name} {v.shape} has no lane axis "
                                 f"of {b}: cannot take lanes")
             changes[f.name] = _rows(v, idx)
-        elif is_dataclass(v):
+        elif is_dataclass(v) and not isinstance(v, type):
             changes[f.name] = take_lanes(v, idx)
     return replace(state, **changes)
 
@@ -181,14 +185,14 @@ def run(world: World, cfg: Config, noise_keys: list[np.random.SeedSequence],
     d_live = centre_distance(ego.pos, centres, obs.valid)
     act_live, r_s = np.ones(b, dtype=bool), z.r_s
     n_max = round(settings.t_max / dt)
-    traj = [ego.pos.copy()] if settings.record else None
-    engaged = [] if settings.record else None
+    traj: list[npt.NDArray[np.float64]] | None = [ego.pos.copy()] if settings.record else None
+    engaged: list[npt.NDArray[np.bool_]] | None = [] if settings.record else None
 
     step = 0
     while step < n_max and (act_live.any() or (
             settings.record and step * dt < t_end.max() + settings.tail_s)):
         t = step * dt
-        if settings.avoid:
+        if tracker is not None and noise is not None:  # settings.avoid
             eps = noise.at(step)
             frames = [s.observe(obs, centres, ego, yaws[:, i], eps[:, offsets[i]:offsets[i + 1]],
                                 s.fresh(step, dt)) for i, s in enumerate(sensors)]
@@ -208,7 +212,7 @@ def run(world: World, cfg: Config, noise_keys: list[np.random.SeedSequence],
         centres = obs.at(t)  # also what the sensors see at the start of the next step
         dist = centre_distance(pos, centres, obs.valid)
         d_live = np.where(act_live[:, None], np.minimum(d_live, dist), d_live)
-        if settings.record:
+        if traj is not None and engaged is not None:  # settings.record
             full_pos = np.full((b, 2), np.nan)
             full_pos[lanes] = np.where((t <= t_end[lanes] + settings.tail_s)[:, None], pos,
                                        np.nan)
@@ -225,10 +229,11 @@ def run(world: World, cfg: Config, noise_keys: list[np.random.SeedSequence],
         if on_step is None and 0 < keep.size <= _RETIRE_AT * lanes.size:
             d_min[lanes] = d_live
             lanes, d_live, act_live, r_s = lanes[keep], d_live[keep], act_live[keep], r_s[keep]
-            ego, path, avoid_state, obs, no_tracks = (
-                take_lanes(x, keep) for x in (ego, path, avoid_state, obs, no_tracks))
+            ego, path = take_lanes(ego, keep), take_lanes(path, keep)
+            avoid_state, obs = take_lanes(avoid_state, keep), take_lanes(obs, keep)
+            no_tracks = take_lanes(no_tracks, keep)
             yaws, centres = yaws[keep], centres[keep]
-            if settings.avoid:
+            if tracker is not None and noise is not None:  # settings.avoid
                 tracker, noise = take_lanes(tracker, keep), noise.take(keep)
     d_min[lanes] = d_live
 

@@ -9,6 +9,7 @@ its zones: R_c filled red (collision), R_s dashed orange (safety), R_a dotted gr
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 
 import matplotlib
@@ -62,7 +63,7 @@ def draw_lane(ax: Axes, world: World, result: RunResult, lane: int, dt: float,
 Drawn = tuple[World, RunResult, int, str | None]  # (world, result, lane, legend label)
 
 
-def save_trajectories(path: str | Path, items: list[Drawn], dt: float, title: str,
+def save_trajectories(path: str | Path, items: Sequence[Drawn], dt: float, title: str,
                       focus: bool = True) -> Path:
     """One figure with the given lanes (possibly of different runs) overlaid.
 

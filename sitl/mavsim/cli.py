@@ -122,7 +122,7 @@ def run(args: argparse.Namespace) -> int:
     print(f"sitl autopilot: GCS {args.gcs}, companion {args.companion}, "
           f"speedup {args.speedup:g}, mode {MODE_NAMES[sitl.vehicle.mode]}, "
           f"{len(mission) - 1 if mission else 0} mission items", flush=True)
-    if emulator is not None:
+    if lw20 is not None:  # the emulator is attached exactly when an LW20 is configured
         print(f"sitl autopilot: LW20 {lw20.id} on {args.lw20_pty}", flush=True)
     try:
         sitl.run_realtime(lambda: stop["now"], args.speedup, args.duration)

@@ -28,7 +28,7 @@ in docs/mavlink_sitl.md ("verified against"). In short:
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
@@ -472,7 +472,10 @@ class PlaneVehicle:
         radius = abs(item.param3) if item.command in (NAV_LOITER_UNLIM, NAV_LOITER_TURNS,
                                                       NAV_LOITER_TIME) and item.param3 else (
             self.params.loiter_radius_m)
-        target = _Target(north, east, alt, radius, ccw=item.param3 < 0)
+        if item.command == NAV_TAKEOFF:  # already airborne: climb to its altitude here
+            target = _Target(state.north_m, state.east_m, alt, radius)
+        else:
+            target = _Target(north, east, alt, radius, ccw=item.param3 < 0)
         speed = max(self.airspeed_target, 1.0)
         if item.command == NAV_LOITER_UNLIM:
             self._fly_to(state, target, forever=True)
@@ -485,8 +488,6 @@ class PlaneVehicle:
             self._fly_to(state, target, forever=True)  # no landing emulated: loiter over it
         else:
             self._fly_to(state, target, forever=False, acceptance_m=item.param2)
-        if item.command == NAV_TAKEOFF:  # already airborne: climb to its altitude here
-            self._nav.target = _Target(state.north_m, state.east_m, alt, radius)
 
     def _advance_mission(self, state: AircraftState) -> None:
         nav = self._nav
@@ -519,27 +520,27 @@ class PlaneVehicle:
         assert nav is not None  # set on the first step by _enter
         t = nav.target
         g, p, now = self._guided, self.params, state.t_s
-        base = {"airspeed_mps": self.airspeed_target, "alt_amsl_m": t.alt_amsl}
+        base = Demand(self.airspeed_target, t.alt_amsl)
         if self.mode == GUIDED:
             if now - g.pitch_t < ATTITUDE_TIMEOUT_S:
-                base["pitch_rad"] = g.pitch_rad
+                base.pitch_rad = g.pitch_rad
             if now - g.throttle_t < ATTITUDE_TIMEOUT_S and p.trim_throttle > 0.01:
-                base["throttle"] = g.throttle
+                base.throttle = g.throttle
         if not self.armed:
-            base["throttle"] = 0.0  # disarmed (forced, in flight): motor stopped, it glides
+            base.throttle = 0.0  # disarmed (forced, in flight): motor stopped, it glides
         if self.mode == GUIDED:
             if now - g.roll_t < ATTITUDE_TIMEOUT_S:
-                return Demand(roll_rad=g.roll_rad, **base)
+                return replace(base, roll_rad=g.roll_rad)
             if g.heading_type is not None:
-                return Demand(course_rad=g.heading_rad, bank_limit_rad=g.bank_limit_rad,
-                              use_heading=g.heading_type == HEADING_HEADING,
-                              heading_seq=self._heading_cmds, **base)
+                return replace(base, course_rad=g.heading_rad, bank_limit_rad=g.bank_limit_rad,
+                               use_heading=g.heading_type == HEADING_HEADING,
+                               heading_seq=self._heading_cmds)
         if self.mode in PILOT_MODES:  # no RC: neutral sticks, wings level, pitch 0
-            return Demand(roll_rad=0.0, pitch_rad=0.0, **base)
+            return replace(base, roll_rad=0.0, pitch_rad=0.0)
         if not nav.arrived and self.mode != AUTO:
             dn, de = t.north - state.north_m, t.east - state.east_m
             if math.hypot(dn, de) <= max(p.wp_radius_m, t.loiter_radius):
                 nav.arrived, nav.arrived_t = True, now
         if nav.arrived:
-            return Demand(loiter=((t.north, t.east), t.loiter_radius, t.ccw), **base)
-        return Demand(path=(nav.prev, (t.north, t.east)), **base)
+            return replace(base, loiter=((t.north, t.east), t.loiter_radius, t.ccw))
+        return replace(base, path=(nav.prev, (t.north, t.east)))

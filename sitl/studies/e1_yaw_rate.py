@@ -23,51 +23,53 @@ from typing import Any
 import numpy as np
 
 from companion.avoid.limits import coordinated_roll
-from sitl.fastsim.loop import SimSettings, run
+from sitl.fastsim.loop import RunResult, SimSettings, run
 from sitl.fastsim.plots import save_trajectories, save_xy
-from sitl.fastsim.world import build_world
+from sitl.fastsim.world import World, build_world
 from sitl.studies.encounter import encounter, study_config
 
 SPEEDS_MPS = tuple(float(v) for v in range(8, 16))
 LOW_DPS = 5.0
 HIGH_DPS = 360.0
 DT = 0.05
-RADAR = {"id": "radar", "kind": "radar", "range_m": 120.0, "fov_deg": 50.0, "accuracy_m": 0.22}
+RANGE_M = 120.0
+RADAR = {"id": "radar", "kind": "radar", "range_m": RANGE_M, "fov_deg": 50.0, "accuracy_m": 0.22}
 
 
-def _probe(speed: float, omega_dps: float, seed: int, repeats: int):
+def _probe(speed: float, omega_dps: float, seed: int,
+           repeats: int) -> tuple[bool, tuple[World, RunResult, int]]:
     """Whether the median run of ``repeats`` noise draws keeps R_s; the median lane drawn."""
     cfg = study_config(speed, [RADAR], omega_dps=omega_dps)
-    lane, t_max = encounter(speed, speed, 0.0, RADAR["range_m"])
+    lane, t_max = encounter(speed, speed, 0.0, RANGE_M)
     world = build_world([lane] * repeats)
     res = run(world, cfg, np.random.SeedSequence(seed).spawn(repeats),
               settings=SimSettings(dt=DT, t_max=t_max, record=True))
     d = res.d_min[:, 0]
     median = int(np.argsort(d)[repeats // 2])
-    return bool(d[median] >= res.zones.r_s[0, 0]), world, res, median
+    return bool(d[median] >= res.zones.r_s[0, 0]), (world, res, median)
 
 
 def run_e1(out: Path, speeds: tuple[float, ...] = SPEEDS_MPS, tol_dps: float = 1.0,
            seed: int = 1, repeats: int = 5) -> dict[str, Any]:
     rows, drawn = [], []
     for v in speeds:
-        ok, *best = _probe(v, HIGH_DPS, seed, repeats)
+        ok, best = _probe(v, HIGH_DPS, seed, repeats)
         if not ok:
             rows.append({"speed_mps": v, "min_yaw_rate_dps": math.nan, "roll_deg": math.nan})
             continue
         lo, hi = LOW_DPS, HIGH_DPS
         while hi - lo > tol_dps:
             mid = 0.5 * (lo + hi)
-            ok, *probe = _probe(v, mid, seed, repeats)
+            ok, probe = _probe(v, mid, seed, repeats)
             if ok:
                 hi, best = mid, probe
             else:
                 lo = mid
-        roll = math.degrees(float(coordinated_roll(np.radians(hi), v)))
+        roll = math.degrees(float(coordinated_roll(np.radians(hi), np.asarray(v))))
         rows.append({"speed_mps": v, "min_yaw_rate_dps": round(hi, 2), "roll_deg": round(roll, 2)})
         drawn.append((*best, f"V {v:g} m/s, ω {hi:.0f}°/s"))
-    v = np.array([r["speed_mps"] for r in rows])
-    save_xy(out / "e1_yaw_rate.png", v,
+    v_axis = np.array([r["speed_mps"] for r in rows])
+    save_xy(out / "e1_yaw_rate.png", v_axis,
             {"min yaw rate [°/s]": np.array([r["min_yaw_rate_dps"] for r in rows]),
              "roll [°]": np.array([r["roll_deg"] for r in rows])},
             "UAV speed [m/s]", "degrees (per second)", "E1: minimum yaw rate to keep R_s")

@@ -29,19 +29,20 @@ from sitl.studies.encounter import encounter, study_config
 MATRICES = ("unbiased", "standard", "identity")
 SCANS = 250
 DT = 1.0 / 90.0
-RADAR = {"id": "radar", "kind": "radar", "range_m": 100.0, "fov_deg": 50.0,
+RANGE_M = 100.0
+RADAR = {"id": "radar", "kind": "radar", "range_m": RANGE_M, "fov_deg": 50.0,
          "accuracy_m": 0.22, "rate_hz": 90.0}
 
 
 def _errors(matrix: str, runs: int, scans: int, seed: int) -> np.ndarray:
     """(scans, runs, 2) track-minus-truth errors (NaN while a lane has no track)."""
     cfg = study_config(8.0, [RADAR], fusion={"radar_conversion": matrix})
-    lane, _ = encounter(8.0, 10.0, 0.0, RADAR["range_m"])
+    lane, _ = encounter(8.0, 10.0, 0.0, RANGE_M)
     world = build_world([lane] * runs)
     # Start when the surface enters radar range: scans count from the first detection.
     obs = world.obstacles
     closing = 18.0
-    t0 = (float(np.hypot(*obs.p0[0, 0])) - obs.radius[0, 0] - RADAR["range_m"]) / closing
+    t0 = (float(np.hypot(*obs.p0[0, 0])) - obs.radius[0, 0] - RANGE_M) / closing
     err = np.full((scans, runs, 2), np.nan)
     first = int(np.ceil(t0 / DT))
 
