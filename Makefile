@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test test-slow test-all lint bench clean
+.PHONY: demo test test-slow test-all lint typecheck bench clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -28,6 +28,10 @@ test-all: test test-slow
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
+
+## Static types: mypy over the companion and the SITL (settings in pyproject.toml)
+typecheck: $(STAMP)
+	$(VENV)/bin/mypy companion sitl
 
 bench: $(STAMP)
 	$(PY) benchmarks/core.py
