@@ -20,7 +20,20 @@ from sitl.flight.aircraft import AircraftState
 from sitl.flight.autopilot import G, GuidedHeadingPid, LowLevelAutopilot
 from sitl.flight.params import NAMES, ArduPlaneParams, ParamError
 from sitl.mavsim.harness import SitlConfig
-from sitl.mavsim.plane import AUTO, FBWA, GUIDED, INITIALISING, LOITER, MANUAL, RTL
+from sitl.mavsim.missions import MissionItem, deg_e7
+from sitl.mavsim.plane import (
+    AUTO,
+    FBWA,
+    GUIDED,
+    INITIALISING,
+    LOITER,
+    MANUAL,
+    NAV_TAKEOFF,
+    NAV_WAYPOINT,
+    RTL,
+    Home,
+    PlaneVehicle,
+)
 from tests.mavsim_helpers import (
     SYSID,
     command_int,
@@ -70,6 +83,23 @@ def test_home_only_is_no_mission_and_a_finished_mission_is_complete_then_restart
     set_mode(sitl, gcs, AUTO)  # AP_Mission::resume on a complete mission: start() again
     cur = fresh(sitl, gcs, "MISSION_CURRENT", cond=lambda m: m.mission_mode == 1)
     assert (cur.seq, cur.mission_state) == (1, mav.MISSION_STATE_ACTIVE)
+
+
+def test_takeoff_item_when_airborne_climbs_over_the_spot_it_began_then_moves_on():
+    """A NAV_TAKEOFF flown in the air: the leg ends where the aircraft was when the item
+    began (not at the item's lat/lon), at the item's altitude; reaching it goes on."""
+    v = PlaneVehicle(Home(47.0, 8.0, 400.0), mode=AUTO)
+    v.set_mission([v.mission[0],
+                   MissionItem(NAV_TAKEOFF, z=80.0, x=deg_e7(47.01), y=deg_e7(8.01), param3=-30.0),
+                   MissionItem(NAV_WAYPOINT, z=80.0, x=deg_e7(47.0), y=deg_e7(8.01))])
+    here = AircraftState(north_m=120.0, east_m=-40.0, alt_m=430.0, airspeed_mps=15.0)
+    d = v.step(here)
+    assert (d.path, d.loiter, d.alt_amsl_m) == (((120.0, -40.0), (120.0, -40.0)), None, 480.0)
+    assert v.current_seq == 1
+    climbed = AircraftState(t_s=20.0, north_m=300.0, east_m=-40.0, alt_m=476.0,
+                            airspeed_mps=15.0)
+    d = v.step(climbed)
+    assert v.current_seq == 2 and d.path is not None and d.path[0] == (300.0, -40.0)
 
 
 # ---- the 43002 loop ----------------------------------------------------------------------------
