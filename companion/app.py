@@ -136,9 +136,28 @@ class CompanionApp:
         self.overruns = 0
         self.link: MavlinkLink | None = None
         self._stopping = asyncio.Event()
+        self._logged_loop: tuple[tuple[tuple[str, float], ...], bool] | None = None
 
     def stop(self) -> None:
         self._stopping.set()
+
+    def _log_heading_loop(self) -> None:
+        """Log, once each, the autopilot's heading-loop parameters or that defaults stand.
+
+        The 43002 course lead is derived from GUIDED_P and the roll limit
+        (docs/companion.md "Steering"), so an integrator must see which values it uses.
+        """
+        params, defaults = self.core.autopilot_params, self.core.counts["param_defaults"]
+        state = (tuple(sorted(params.items())), defaults > 0)
+        if state == self._logged_loop or (not params and not defaults):
+            return
+        self._logged_loop = state
+        if defaults:
+            log.warning("autopilot did not answer PARAM_REQUEST_READ; steering assumes "
+                        "ArduPlane's defaults for what is missing (have %s)", params or "none")
+        else:
+            log.info("autopilot heading loop: %s", ", ".join(f"{k}={v:g}"
+                                                             for k, v in sorted(params.items())))
 
     async def run(self, link: MavlinkLink | None = None) -> None:
         loop = asyncio.get_running_loop()
@@ -159,6 +178,7 @@ class CompanionApp:
                 now = loop.time()
                 for msg in self.core.step(now):
                     link.send(msg)
+                self._log_heading_loop()
                 if now >= next_health:
                     next_health = now + HEALTH_PERIOD_S
                     log.info("health %s", json.dumps(self.health(now), default=str))

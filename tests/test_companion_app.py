@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import logging
 import socket
 import threading
 import time
@@ -47,7 +48,7 @@ class OpenSky(AsyncClosing):
 
 
 @pytest.mark.slow
-def test_app_links_up_downloads_the_mission_and_tracks_ego_over_udp():
+def test_app_links_up_downloads_the_mission_and_tracks_ego_over_udp(caplog):
     port = _free_port()
     cfg = parse_config({"mavlink": {"endpoint": f"udpin:127.0.0.1:{port}"},
                         "sensors": [{"id": "lw20", "kind": "laser"}]})
@@ -69,7 +70,8 @@ def test_app_links_up_downloads_the_mission_and_tracks_ego_over_udp():
 
     flyer.start()
     try:
-        health = asyncio.run(main())
+        with caplog.at_level(logging.INFO, logger="companion"):
+            health = asyncio.run(main())
     finally:
         stop.set()
         flyer.join(5.0)
@@ -84,3 +86,6 @@ def test_app_links_up_downloads_the_mission_and_tracks_ego_over_udp():
     assert health["acks_accepted"] >= 2
     assert health["drivers"]["lw20"]["lw20"]["frames"] > 50  # the contract's health line
     assert sky.closed  # stopping the app closed its driver
+    # the heading loop's parameters were read from the autopilot, and logged once
+    loop_lines = [r.getMessage() for r in caplog.records if "heading loop" in r.getMessage()]
+    assert loop_lines == ["autopilot heading loop: GUIDED_P=5000, ROLL_LIMIT_DEG=45"], loop_lines
