@@ -1,0 +1,549 @@
+"""Tier 2: JSBSim, the emulated ArduPlane and the companion's objects in one process.
+
+``Flight`` flies ``CompanionCore`` against the in-process MAVLink SITL (``sitl.mavsim``,
+real MAVLink 2 bytes on an in-memory link) with every sensor of the layout served by its
+device emulator and read by the companion's REAL driver over an in-memory transport
+(docs/jsbsim_sitl.md "Tier 2"):
+
+- laser / lidar: ``LW20Device`` (sitl/devices/lw20_emulator.py), its true ranges cast
+  from the aircraft's true pose by ``LaserTruth`` (sitl/mavsim/lw20_truth.py, the tier-3
+  truth), read by ``LW20Driver`` (asyncio) over ``MemorySerial``;
+- radar: ``T79Emulator`` on CAN (sitl/devices/t79_emulator.py), its targets the fast-time
+  radar model's (``sitl.fastsim.sensors.SimSensor``, seeded noise), read by ``T79Driver``
+  over ``MemoryBus``, a python-can ``BusABC`` whose ``recv`` never blocks.
+
+One simulated clock: the SITL's. The asyncio driver runs on ``SimLoop``, an event loop
+whose ``time()`` is the sim clock and which is stepped (never left running) at every
+autopilot tick; the CAN driver's own receive step (``T79Driver.step``, what its worker
+thread runs on the aircraft) is called with a zero timeout while its bus holds frames.
+No thread, no wall clock, no sleeping: a flight is deterministic for a seed.
+
+Every guidance period the core gets what arrived on its MAVLink link and what its drivers
+measured (``on_message``, ``on_measurement``), and what ``step`` returns is encoded by
+pymavlink onto the link. A tap keeps every byte the companion wrote, so a test inspects
+what was really sent, not what the core meant to send.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import math
+from collections import deque
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from types import TracebackType
+from typing import Any, Protocol
+
+import can
+import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
+from companion.batch import EgoBatch
+from companion.config import CanTransport, Config, SensorConfig, SerialTransport
+from companion.core import CompanionCore
+from companion.drivers.base import Measurement, lookup
+from companion.drivers.can_frame import CanFrameError
+from companion.drivers.can_link import from_message, to_message
+from companion.drivers.lw20.driver import LW20Driver, LW20Settings
+from companion.drivers.serial_link import LinkLostError
+from companion.drivers.t79.driver import T79Driver
+from companion.errors import DriverConfigError
+from companion.link.frames import LocalFrame, ned_yaw_to_enu_rad
+from sitl.devices.lw20_emulator import LW20Device
+from sitl.devices.t79_emulator import T79Emulator, TrueTarget
+from sitl.fastsim.sensors import SimSensor
+from sitl.fastsim.world import Circle, Obstacles
+from sitl.mavsim.harness import DEFAULT_HOME, Sitl, SitlConfig
+from sitl.mavsim.links import MemoryTransport
+from sitl.mavsim.lw20_truth import LaserTruth
+from sitl.mavsim.missions import MissionItem, deg_e7, home_item
+from sitl.mavsim.truth import clearance_m
+
+HOME = (DEFAULT_HOME.lat_deg, DEFAULT_HOME.lon_deg)
+SETTLE_ROUNDS = 8  # event-loop iterations per autopilot tick: a read -> decode -> sink chain
+DEFAULT_PROTOCOL = {"laser": "mmi", "lidar": "mmi", "radar": "t79"}
+
+
+class LayoutError(ValueError):
+    """The layout has a sensor tier 2 cannot fly (no emulator for its device), or none."""
+
+
+def north_mission(norths: Sequence[float], home: tuple[float, float] = HOME
+                  ) -> tuple[MissionItem, ...]:
+    """Home plus waypoints due north of it at 100 m (a straight AUTO mission)."""
+    frame = LocalFrame(*home)
+    items = [home_item(*home, 0.0)]
+    for n in norths:
+        lat, lon = frame.ne_to_latlon(n, 0.0)
+        items.append(MissionItem(command=mav.MAV_CMD_NAV_WAYPOINT, x=deg_e7(lat),
+                                 y=deg_e7(lon), z=100.0))
+    return tuple(items)
+
+
+# ---------------------------------------------------------------------------- clock, loop
+
+class SimClock:
+    """The SITL's time as a clock callable (what the drivers are handed for ``time.monotonic``)."""
+
+    def __init__(self, sitl: Sitl) -> None:
+        self._sitl = sitl
+
+    def __call__(self) -> float:
+        return self._sitl.t_s
+
+
+class SimLoop(asyncio.SelectorEventLoop):
+    """An event loop on the simulated clock, stepped by ``settle`` and never left running.
+
+    ``time()`` is the sim clock, so ``asyncio.sleep``/``asyncio.timeout`` in a driver
+    count simulated seconds. ``settle`` runs a few iterations with a zero selector timeout
+    (``stop()`` before ``run_forever()``: one pass over what is ready and due), so it never
+    waits on the wall clock; a timer falls due when the sim clock passes it.
+    """
+
+    def __init__(self, clock: Callable[[], float]) -> None:
+        super().__init__()
+        self._sim_clock = clock
+
+    def time(self) -> float:
+        return self._sim_clock()
+
+    def settle(self, rounds: int = SETTLE_ROUNDS) -> None:
+        for _ in range(rounds):
+            self.stop()
+            self.run_forever()
+
+
+# ---------------------------------------------------------------------------- transports
+
+class MemorySerial:
+    """The LW20 driver's ``SerialLink`` onto an ``LW20Device``: bytes in memory, no pty.
+
+    A write reaches the device at once (its reply is readable at once); the device's
+    stream is moved in by ``pump``. ``powered`` False drops writes, as a dead port would.
+    """
+
+    def __init__(self, device: LW20Device, clock: Callable[[], float]) -> None:
+        self.device = device
+        self.clock = clock
+        self.powered = True
+        self._rx = bytearray()
+        self._ready = asyncio.Event()
+        self.closed = False
+
+    def _deliver(self, data: bytes) -> None:
+        if data:
+            self._rx += data
+            self._ready.set()
+
+    def pump(self, t: float) -> None:
+        if self.powered:
+            self._deliver(self.device.tick(t))
+
+    async def read(self) -> bytes:
+        while not self._rx:
+            if self.closed:
+                raise LinkLostError("memory serial closed")
+            self._ready.clear()
+            await self._ready.wait()
+        data = bytes(self._rx)
+        self._rx.clear()
+        return data
+
+    async def write(self, data: bytes) -> None:
+        if self.closed:
+            raise LinkLostError("memory serial closed")
+        if self.powered:
+            self._deliver(self.device.receive(data, self.clock()))
+
+    async def close(self) -> None:
+        self.closed = True
+        self._ready.set()
+
+
+class MemoryBus(can.BusABC):
+    """One end of an in-memory CAN link (``pair()``): ``send`` queues at the peer, ``recv``
+    returns what is queued and never blocks (python-can's ``BusABC`` does the filtering)."""
+
+    def __init__(self, channel: str = "memory", **kwargs: Any) -> None:
+        super().__init__(channel, **kwargs)
+        self.channel_info = f"memory:{channel}"
+        self._queue: deque[can.Message] = deque()
+        self.peer: MemoryBus | None = None
+
+    @staticmethod
+    def pair(channel: str = "memory") -> tuple[MemoryBus, MemoryBus]:
+        a, b = MemoryBus(channel), MemoryBus(channel)
+        a.peer, b.peer = b, a
+        return a, b
+
+    @property
+    def pending(self) -> int:
+        return len(self._queue)
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        del timeout
+        if self.peer is not None:
+            self.peer._queue.append(msg)
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        del timeout
+        return (self._queue.popleft() if self._queue else None), False
+
+
+# ---------------------------------------------------------------------------- truth
+
+class RadarTruth:
+    """A radar's ``targets(t)`` from the aircraft's true pose: the fast-time radar model.
+
+    ``SimSensor`` (sitl/fastsim/sensors.py) decides what the radar sees (centre inside the
+    FOV, surface within range: range to the nearest surface, azimuth of the centre, σ_r
+    and σ_α noise from ``rng``); the radial speed is the obstacle's velocity relative to
+    the aircraft's along the line of sight (+ away). The T-79 emulator quantises it.
+    """
+
+    def __init__(self, index: int, sensor: SensorConfig, sitl: Sitl,
+                 rng: np.random.Generator) -> None:
+        self.model = SimSensor(index, sensor)
+        self.sensor = sensor
+        self.sitl = sitl
+        self.rng = rng
+
+    def __call__(self, _t: float) -> list[TrueTarget]:
+        s, obs = self.sitl.state, self.sitl.obstacles
+        ego = EgoBatch(pos=np.array([[s.east_m, s.north_m]]),
+                       heading=np.array([ned_yaw_to_enu_rad(s.yaw_rad)]),
+                       speed=np.array([s.groundspeed_mps]))
+        centres = obs.at(s.t_s)
+        noise = self.rng.standard_normal((1, self.model.noise_width(obs.capacity)))
+        frame = self.model.observe(obs, centres, ego, np.array([self.sensor.mount_yaw_rad]),
+                                   noise, True)
+        out = []
+        for i in np.flatnonzero(np.isfinite(frame.ranges[0])):
+            rel = centres[0, i] - ego.pos[0]
+            los = rel / max(float(np.hypot(*rel)), 1e-9)
+            v_rel = obs.vel[0, i] - np.array([s.ve_mps, s.vn_mps])
+            out.append(TrueTarget(float(frame.ranges[0, i]), float(frame.bearings[0, i]),
+                                  float(v_rel @ los)))
+        return out
+
+
+# ---------------------------------------------------------------------------- devices
+
+Sink = Callable[[Measurement], None]
+
+
+class Device(Protocol):
+    """One emulated device and its real driver, on the sim clock."""
+
+    sensor_ids: tuple[str, ...]
+    powered: bool
+    on_loop: bool  # its driver runs on the SimLoop (asyncio)
+
+    def pump(self, t: float) -> None: ...
+
+    def close(self) -> None: ...
+
+
+class LW20Serial:
+    """An ``LW20Device`` read by the real ``LW20Driver`` (asyncio, on ``SimLoop``)."""
+
+    on_loop = True
+
+    def __init__(self, sensor: SensorConfig, sitl: Sitl, loop: SimLoop, sink: Sink) -> None:
+        clock = SimClock(sitl)
+        self.sensor_ids = (sensor.id,)
+        self.sitl = sitl
+        self.truth = LaserTruth(sensor, sitl.obstacles)
+        self.truth.publish(sitl.state)
+        self.link = MemorySerial(LW20Device(self.truth, max_range_m=sensor.range_m), clock)
+        protocol = sensor.transport.protocol if isinstance(sensor.transport,
+                                                           SerialTransport) else "mmi"
+
+        async def opener() -> MemorySerial:
+            return self.link
+
+        self.driver = LW20Driver(LW20Settings.from_sensor(replace(sensor, transport=None),
+                                                          protocol=protocol),
+                                 clock=clock, opener=opener)
+        self.loop = loop
+
+        async def feed() -> None:
+            async for m in self.driver.measurements():
+                sink(m)
+
+        self.task = loop.create_task(feed())
+
+    @property
+    def powered(self) -> bool:
+        return self.link.powered
+
+    @powered.setter
+    def powered(self, on: bool) -> None:
+        self.link.powered = on
+
+    def pump(self, t: float) -> None:
+        self.truth.publish(self.sitl.state)
+        self.link.pump(t)
+
+    def close(self) -> None:
+        self.loop.run_until_complete(self.driver.aclose())
+        self.task.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            self.loop.run_until_complete(self.task)
+
+
+class T79Bus:
+    """Every T-79 of one CAN bus: ``T79Emulator``s and the real ``T79Driver`` on a ``MemoryBus``.
+
+    ``pump`` is one pass of the emulators' serving loop (``CanEmulator.respond`` for every
+    frame the host sent, then their periodic output), then the driver's own receive step
+    (``T79Driver.step``, which its worker thread runs on the aircraft) until the bus is
+    empty; every completed scan goes to the sink.
+    """
+
+    on_loop = False
+
+    def __init__(self, sensors: Sequence[tuple[int, SensorConfig]], sitl: Sitl,
+                 rng: np.random.Generator, sink: Sink) -> None:
+        clock = SimClock(sitl)
+        self.sensor_ids = tuple(s.id for _, s in sensors)
+        self.powered = True
+        self.host, self.device = MemoryBus.pair("t79")
+        self.emulators = []
+        for index, s in sensors:
+            tr = s.transport
+            assert isinstance(tr, CanTransport)
+            self.emulators.append(T79Emulator(
+                self.device, RadarTruth(index, s, sitl, rng), radar_id=tr.radar_id,
+                rate_hz=s.rate_hz, azimuth_sign=tr.azimuth_sign, clock=clock))
+        self.driver = T79Driver([s for _, s in sensors], bus=self.host, clock=clock)
+        self.sink = sink
+        self.driver.open()  # sends the start command
+
+    def pump(self, t: float) -> None:
+        while (msg := self.device.recv(0.0)) is not None:
+            if not self.powered:
+                continue  # a radar without power hears nothing
+            try:
+                frame = from_message(msg)
+            except CanFrameError:
+                continue
+            for e in self.emulators:
+                for f in e.respond(frame, t):
+                    self.device.send(to_message(f))
+        if self.powered:
+            for e in self.emulators:
+                for f in e.respond(None, t):
+                    self.device.send(to_message(f))
+        scans = self.driver.step(0.0)
+        while self.host.pending:
+            scans += self.driver.step(0.0)
+        for scan in scans:
+            self.sink(scan)
+
+    def close(self) -> None:
+        self.driver.close()
+        self.device.shutdown()
+
+
+def _with_transport(sensors: Sequence[SensorConfig]) -> list[SensorConfig]:
+    """The layout's sensors, each with a device: a sensor without a transport gets the
+    default device of its kind (an LW20/C on MMI, a T-79 on CAN, radar ids in order)."""
+    out, radar_id = [], 0
+    for s in sensors:
+        tr = s.transport
+        if tr is None:
+            protocol = DEFAULT_PROTOCOL[s.kind]
+            tr = (SerialTransport(port="memory", protocol=protocol) if s.kind != "radar"
+                  else CanTransport(protocol=protocol, interface="memory", channel="tier2",
+                                    radar_id=radar_id))
+            radar_id += s.kind == "radar"
+        out.append(replace(s, transport=tr))
+    return out
+
+
+SUPPORTED = ("mmi", "lwnx", "t79")
+
+
+def check_layout(cfg: Config) -> list[SensorConfig]:
+    """The sensors with their devices; ``LayoutError`` naming one tier 2 cannot fly."""
+    if not cfg.sensors:
+        raise LayoutError("the layout has no sensor")
+    sensors = _with_transport(cfg.sensors)
+    for s in sensors:
+        assert s.transport is not None
+        protocol = s.transport.protocol
+        try:
+            backend = lookup(protocol)
+        except DriverConfigError as exc:
+            raise LayoutError(f"sensor {s.id}: {exc}") from None
+        if protocol not in SUPPORTED:
+            raise LayoutError(f"sensor {s.id}: tier 2 has no emulator for protocol {protocol!r} "
+                              f"(it flies {', '.join(SUPPORTED)})")
+        if s.kind not in backend.kinds or not isinstance(s.transport, backend.transport):
+            raise LayoutError(f"sensor {s.id}: a {s.kind} on a "
+                              f"{type(s.transport).__name__} cannot use protocol {protocol!r}")
+    return sensors
+
+
+def build_devices(cfg: Config, sitl: Sitl, loop: SimLoop, rng: np.random.Generator,
+                  sink: Sink) -> list[Device]:
+    """One emulated device + real driver per device of the layout (T-79s share their bus)."""
+    devices: list[Device] = []
+    buses: dict[tuple[str, str], list[tuple[int, SensorConfig]]] = {}
+    for i, s in enumerate(check_layout(cfg)):
+        tr = s.transport
+        if isinstance(tr, CanTransport):
+            buses.setdefault((tr.interface, tr.channel), []).append((i, s))
+        else:
+            devices.append(LW20Serial(s, sitl, loop, sink))
+    devices += [T79Bus(group, sitl, rng, sink) for group in buses.values()]
+    return devices
+
+
+# ---------------------------------------------------------------------------- the flight
+
+class Tap:
+    """A transport that keeps a copy of every byte written through it."""
+
+    def __init__(self, inner: Any) -> None:
+        self.inner = inner
+        self.written = bytearray()
+
+    def write(self, data: bytes) -> None:
+        self.written += data
+        self.inner.write(data)
+
+
+Hide = Callable[[mav.MAVLink_message, float], bool]
+
+
+@dataclass
+class TrackPoint:
+    t: float
+    east_m: float
+    north_m: float
+    mode: int
+    phase: str
+
+
+@dataclass
+class Flight:
+    """One tier-2 flight; ``tick()`` flies one guidance period. Close it (or ``with``).
+
+    ``hide(msg, t)`` True keeps a MAVLink message from the core (a lost stream);
+    ``devices_on(t)`` False powers every emulated device off (it neither streams nor
+    answers; the drivers see silence). ``truth_log``: the SITL's JSON-lines truth log.
+    """
+
+    cfg: Config
+    mission: tuple[MissionItem, ...]
+    obstacles: tuple[Circle, ...]
+    seed: int = 1
+    hide: Hide | None = None
+    devices_on: Callable[[float], bool] | None = None
+    truth_log: Path | None = None
+    modes: list[tuple[float, int]] = field(default_factory=list)  # (t, mode) on change
+    min_clearance_m: float = math.inf
+    steps: list[tuple[float, bool | None, str]] = field(default_factory=list)  # t, threat, phase
+    outbox: list[tuple[float, mav.MAVLink_message]] = field(default_factory=list)
+    track: list[TrackPoint] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        self.sitl = Sitl(SitlConfig(mission=self.mission, obstacles=self.obstacles,
+                                    truth_log=self.truth_log))
+        self.client = self.sitl.connect("companion")
+        self.tap = Tap(self.client.transport)
+        mc = self.cfg.mavlink
+        self.link = mav.MAVLink(self.tap, srcSystem=mc.source_system,
+                                srcComponent=mc.source_component)
+        self.core = CompanionCore(self.cfg)
+        self.clock = SimClock(self.sitl)
+        self.loop = SimLoop(self.clock)
+        self.rng = np.random.default_rng(self.seed)
+
+        def sink(m: Measurement) -> None:
+            self.core.on_measurement(m, self.clock())
+
+        try:
+            self.devices = build_devices(self.cfg, self.sitl, self.loop, self.rng, sink)
+        except Exception:
+            self.loop.close()
+            self.sitl.close()
+            raise
+        self.period = 1.0 / mc.guidance_rate_hz
+        self._settle = any(d.on_loop for d in self.devices)
+        self._closed = False
+
+    @property
+    def world(self) -> Obstacles:
+        return self.sitl.obstacles
+
+    def _autopilot_tick(self) -> None:
+        """One autopilot tick: fly, hand the core its MAVLink, move the devices' bytes."""
+        sitl = self.sitl
+        sitl.advance(sitl.sim.ap_period)
+        t = sitl.t_s
+        for msg in self.client.poll():
+            if self.hide is None or not self.hide(msg, t):
+                for reply in self.core.on_message(msg, t):
+                    self._send(t, reply)
+        on = self.devices_on is None or self.devices_on(t)
+        for d in self.devices:
+            d.powered = on
+            d.pump(t)
+        if self._settle:
+            self.loop.settle()
+
+    def _send(self, t: float, msg: mav.MAVLink_message) -> None:
+        self.outbox.append((t, msg))
+        self.link.send(msg)
+
+    def tick(self) -> None:
+        """One guidance period of flight, then one ``core.step`` whose messages are sent."""
+        t_end = self.sitl.t_s + self.period - 1e-9
+        while self.sitl.t_s < t_end:
+            self._autopilot_tick()
+        t, s = self.sitl.t_s, self.sitl.state
+        for m in self.core.step(t):
+            self._send(t, m)
+        g = self.core.guidance
+        self.steps.append((t, None if g is None else bool(g.engaged[0]),
+                           self.core.phase.value))
+        mode = self.sitl.vehicle.mode
+        if not self.modes or self.modes[-1][1] != mode:
+            self.modes.append((t, mode))
+        self.track.append(TrackPoint(t, s.east_m, s.north_m, mode, self.core.phase.value))
+        self.min_clearance_m = min(self.min_clearance_m,
+                                   clearance_m(s, self.world, self.world.at(t)))
+
+    def fly(self, seconds: float) -> Flight:
+        for _ in range(round(seconds / self.period)):
+            self.tick()
+            if self.sitl.sim.crashed:
+                break
+        return self
+
+    def sent(self) -> list[mav.MAVLink_message]:
+        """Everything the companion put on the wire, parsed back from the bytes."""
+        parser = mav.MAVLink(None)
+        return list(parser.parse_buffer(bytes(self.tap.written)) or [])
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        for d in self.devices:
+            d.close()
+        self.loop.close()
+        self.sitl.close()
+
+    def __enter__(self) -> Flight:
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        self.close()
