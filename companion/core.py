@@ -1,7 +1,7 @@
 """``CompanionCore``: one guidance step of the aircraft app, with no sockets and no clock.
 
 Messages from the autopilot and measurements from the drivers go in (``on_message``,
-``on_measurement``, ``on_frame``, each with the time it arrived); ``step(t)`` runs
+``on_measurement``, each with the time it arrived); ``step(t)`` runs
 ``fusion_step`` + ``guidance_step`` (the same core the simulators run) and returns the
 MAVLink messages to send. The asyncio app (``companion/app.py``) only moves bytes and
 calls these at ``guidance_rate_hz``; tests drive the same object on a simulated clock.
@@ -57,7 +57,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from companion.avoid.guidance import AvoidState, guidance_step, init_avoid_state
 from companion.avoid.path import PathBatch
-from companion.batch import EgoBatch, Guidance, SensorFrameBatch
+from companion.batch import EgoBatch, Guidance
 from companion.config import Config, ConfigError
 from companion.fusion.pipeline import fusion_step, init_tracker
 from companion.link.commands import (
@@ -203,9 +203,6 @@ class CompanionCore:
 
     def on_measurement(self, m: Return | Scan, t: float) -> None:
         self.inbox.put(m, t)
-
-    def on_frame(self, frame: SensorFrameBatch, t: float) -> None:
-        self.inbox.put_frame(frame, t)
 
     def _missing_params(self) -> list[str]:
         p = self.autopilot_params

@@ -93,19 +93,7 @@ class SensorInbox:
         slot.width = ranges.size
         t_meas = min(m.t, t) if math.isfinite(m.t) else t
         self._store(slot, ranges, bearings, _sigma(sig_r, cfg.sigma_range_m),
-                    _sigma(sig_a, cfg.sigma_bearing_rad), t, stamp=t_meas)
-
-    def put_frame(self, frame: SensorFrameBatch, t: float) -> None:
-        """A ready batch-1 frame (the SITL's simulated sensors), received at ``t``."""
-        slot = next((s for s in self._slots.values() if s.index == frame.sensor_index), None)
-        if slot is None or frame.ranges.shape[0] != 1:
-            raise UnknownSensorError(f"frame for sensor index {frame.sensor_index} with "
-                                     f"{frame.ranges.shape[0]} lanes: not a batch-1 layout slot")
-        if not bool(frame.fresh[0]):
-            return
-        slot.width = frame.ranges.shape[1]
-        self._store(slot, frame.ranges[0], np.broadcast_to(frame.bearings, frame.ranges.shape)[0],
-                    frame.sigma_r, frame.sigma_a, t)
+                    _sigma(sig_a, cfg.sigma_bearing_rad), t_meas)
 
     def _pad(self, ranges: np.ndarray, bearings: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         r = np.asarray(ranges, dtype=float)
@@ -122,15 +110,15 @@ class SensorInbox:
         return out_r, out_b
 
     def _store(self, slot: _Slot, ranges: np.ndarray, bearings: np.ndarray, sig_r: float,
-               sig_a: float, t: float, stamp: float | None = None) -> None:
-        """Keep the look; ``stamp`` is its measurement time (None: a simulator's frame)."""
+               sig_a: float, stamp: float) -> None:
+        """Keep the look; ``stamp`` is its measurement time."""
         r = np.where(np.isfinite(ranges) & (ranges >= 0.0), ranges, np.nan)
         b = np.where(np.isfinite(bearings), bearings, 0.0)
         slot.latest = SensorFrameBatch(
             kind=slot.cfg.kind, sensor_index=slot.index, ranges=r[None, :].astype(float),
             bearings=b.astype(float), mount_yaw=np.array([slot.cfg.mount_yaw_rad]),
             sigma_r=sig_r, sigma_a=sig_a, fresh=np.ones(1, dtype=bool), t=stamp)
-        slot.received_t = t if stamp is None else stamp
+        slot.received_t = stamp
         self.received += 1
 
     def frames(self) -> list[SensorFrameBatch]:

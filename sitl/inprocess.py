@@ -56,7 +56,6 @@ from sitl.devices.t79_emulator import T79Emulator, TrueTarget
 from sitl.fastsim.sensors import SimSensor
 from sitl.fastsim.world import Circle, Obstacles
 from sitl.mavsim.harness import DEFAULT_HOME, Sitl, SitlConfig
-from sitl.mavsim.links import MemoryTransport
 from sitl.mavsim.lw20_truth import LaserTruth
 from sitl.mavsim.missions import MissionItem, deg_e7, home_item
 from sitl.mavsim.truth import clearance_m

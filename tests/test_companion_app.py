@@ -14,8 +14,8 @@ from companion.config import parse_config
 from companion.drivers.base import AsyncClosing
 from companion.drivers.health import DriverHealth
 from companion.measurement import Return
+from sitl.inprocess import north_mission
 from sitl.mavsim.harness import Sitl, SitlConfig
-from tests.companion_sitl import north_mission
 
 
 def _free_port() -> int:

@@ -2,8 +2,9 @@
 
 A straight AUTO mission due north with a 10 m-radius obstacle on the second leg. The core
 sees only MAVLink (telemetry in, commands out, real bytes on the harness's in-memory link)
-and the simulated radar (sitl/sensors_sim.py). Each flight is ~60-80 s of JSBSim flight
-in about a second of wall time.
+and what its real T79Driver decodes from the T-79 emulator's CAN frames on an in-memory
+bus (sitl/inprocess.py; the radar of examples/layouts/tier2_radar.yaml: 120 m, 50°,
+20 Hz). Each flight is ~60-80 s of JSBSim flight in a few seconds of wall time.
 """
 
 from __future__ import annotations
@@ -11,23 +12,34 @@ from __future__ import annotations
 import math
 
 import pytest
+import yaml
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
+from companion.config import Config, parse_config
 from companion.geometry import G
 from companion.link.commands import AUTO, GUIDED, LOITER, ROLL_ONLY_MASK
+from companion.measurement import Scan
 from sitl.fastsim.world import Circle
-from tests.companion_sitl import config, north_mission, start
+from sitl.inprocess import Flight, north_mission
+from tests.conftest import LAYOUTS
+
+LAYOUT = LAYOUTS / "tier2_radar.yaml"
 
 MISSION = north_mission((200.0, 1000.0, 1400.0))
 OBSTACLE = Circle(0.0, 600.0, 10.0)  # x east, y north about home, on the 200 -> 1000 m leg
 FLIGHT_S = 80.0
 
 
-def _fly(cfg, **kw):
-    flight, tick = start(cfg, MISSION, (OBSTACLE,), **kw)
-    for _ in range(round(FLIGHT_S * cfg.mavlink.guidance_rate_hz)):
-        tick()
-    return flight
+def config(**mavlink: object) -> Config:
+    """The tier-2 layout with some ``mavlink`` keys changed."""
+    doc = yaml.safe_load(LAYOUT.read_text(encoding="utf-8"))
+    doc["mavlink"] = {**doc.get("mavlink", {}), **mavlink}
+    return parse_config(doc)
+
+
+def _fly(cfg, seconds=FLIGHT_S, **kw):
+    with Flight(cfg, MISSION, (OBSTACLE,), **kw) as flight:
+        return flight.fly(seconds)
 
 
 def _commands(flight, command):
@@ -72,13 +84,42 @@ def test_avoids_the_obstacle_then_hands_back_and_reaches_the_next_waypoint(steer
     assert health["refusals"] == {} and health["bad_guidance_records"] == 0
 
 
+def test_the_radar_reaches_the_core_through_the_t79_driver_at_its_rate():
+    """The core's radar looks are Scans the real T79Driver decoded from the emulator's
+    CAN frames: 20 Hz, the ranges the truth gives (to the cm wire resolution + σ_r)."""
+    cfg = config()
+    seen: list[tuple[Scan, float]] = []
+    with Flight(cfg, MISSION, (Circle(0.0, 150.0, 10.0),)) as flight:
+        deliver = flight.core.on_measurement
+        flight.core.on_measurement = lambda m, t: (seen.append((m, flight.min_clearance_m)),
+                                                   deliver(m, t))
+        flight.fly(3.0)
+        health = flight.devices[0].driver.health
+    assert all(isinstance(m, Scan) and m.sensor_id == "radar0" for m, _ in seen)
+    assert abs(len(seen) - 3.0 * 20.0) <= 2
+    assert [m.t for m, _ in seen] == sorted(m.t for m, _ in seen)
+    last, clearance = seen[-1]
+    assert last.ranges_m.size == 1 and abs(last.ranges_m[0] - clearance) < 1.5
+    assert last.radial_speed_mps is not None and last.radial_speed_mps[0] < -10.0  # closing
+    on_wire = sum(2 + m.ranges_m.size for m, _ in seen)  # SOF, a frame per target, EOF
+    assert health["radar0"].frames == on_wire and health["radar0"].malformed == 0
+
+
+def test_a_flight_is_deterministic_for_its_seed():
+    cfg = config()
+    flights = []
+    for _ in range(2):
+        with Flight(cfg, MISSION, (Circle(0.0, 150.0, 10.0),), seed=7) as flight:
+            flights.append(bytes(flight.fly(2.0).tap.written))
+    assert flights[0] == flights[1] and len(flights[0]) > 200
+
+
 def test_without_the_companion_the_mission_hits_the_obstacle():
     """The control case: the same flight with the core's commands thrown away."""
     cfg = config()
-    flight, tick = start(cfg, MISSION, (OBSTACLE,))
-    flight.tap.inner = _Void()
-    for _ in range(round(45.0 * cfg.mavlink.guidance_rate_hz)):
-        tick()
+    with Flight(cfg, MISSION, (OBSTACLE,)) as flight:
+        flight.tap.inner = _Void()
+        flight.fly(45.0)
     assert flight.min_clearance_m < 1.0
 
 
@@ -112,10 +153,9 @@ def test_lost_position_stream_hands_back_to_auto_at_once():
         return lost and msg.get_type() == "GLOBAL_POSITION_INT"
 
     flight_ref = []
-    flight, tick = start(cfg, MISSION, (OBSTACLE,), hide=hide)
-    flight_ref.append(flight)
-    for _ in range(round(50.0 * cfg.mavlink.guidance_rate_hz)):
-        tick()
+    with Flight(cfg, MISSION, (OBSTACLE,), hide=hide) as flight:
+        flight_ref.append(flight)
+        flight.fly(50.0)
     assert [m for _, m in flight.modes][:3] == [AUTO, GUIDED, AUTO]
     back = next(t for t, m in flight.modes if m == AUTO and t > state["engaged_t"])
     timeout = cfg.mavlink.ego_timeout_s
@@ -127,7 +167,7 @@ def test_lost_position_stream_hands_back_to_auto_at_once():
 @pytest.mark.slow
 def test_stale_radar_never_engages():
     cfg = config()
-    flight = _fly(cfg, radar_on=lambda t: t < 20.0)  # silent long before the obstacle
+    flight = _fly(cfg, devices_on=lambda t: t < 20.0)  # silent long before the obstacle
     assert [m for _, m in flight.modes] == [AUTO]
     assert _commands(flight, mav.MAV_CMD_DO_SET_MODE) == []
     assert "sensor radar0 stale" in flight.core.health(flight.sitl.t_s)["failsafe"]
@@ -136,7 +176,7 @@ def test_stale_radar_never_engages():
 @pytest.mark.slow
 def test_radar_lost_while_avoiding_hands_back():
     cfg = config(hand_back_s=30.0)
-    flight = _fly(cfg, radar_on=lambda t: t < 36.0)  # engagement starts at ~35 s
+    flight = _fly(cfg, devices_on=lambda t: t < 36.0)  # engagement starts at ~35 s
     assert [m for _, m in flight.modes][:3] == [AUTO, GUIDED, AUTO]
     assert flight.core.counts["failsafe_hand_backs"] == 1
 
@@ -144,13 +184,14 @@ def test_radar_lost_while_avoiding_hands_back():
 @pytest.mark.slow
 def test_a_pilot_mode_change_wins_and_the_companion_stops_steering():
     cfg = config(hand_back_s=3.0)
-    flight, tick = start(cfg, MISSION, (OBSTACLE,))
+    flight = Flight(cfg, MISSION, (OBSTACLE,))
     switched = None
     for _ in range(round(60.0 * cfg.mavlink.guidance_rate_hz)):
-        tick()
+        flight.tick()
         if switched is None and flight.core.phase.value == "engaged":
             switched = flight.sitl.t_s
             assert flight.sitl.vehicle.set_mode(LOITER) == mav.MAV_RESULT_ACCEPTED  # the pilot
+    flight.close()
     assert switched is not None
     assert flight.core.counts["overridden"] == 1
     late = [m for t, m in flight.outbox if t > switched + 1.5

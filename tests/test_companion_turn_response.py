@@ -20,8 +20,9 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 from companion.geometry import wrap_angle
 from companion.link.commands import HeadingLoop, HeadingSteering, Setpoint
 from companion.link.frames import ned_yaw_to_enu_rad
+from sitl.inprocess import north_mission
 from sitl.mavsim.harness import Sitl, SitlConfig
-from tests.companion_sitl import config, north_mission
+from tests.test_companion_sitl import config
 
 STEP_S = 0.1  # the companion's guidance period in these flights (10 Hz)
 OMEGA = math.radians(15.0)  # commanded turn rate, within the test airframe's 20 °/s
