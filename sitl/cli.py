@@ -13,6 +13,7 @@ SITL_EXTRA = ("jsbsim", "matplotlib")
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from sitl import fly as fly_cli
     from sitl.fastsim import cli as fastsim_cli
     from sitl.mavsim import cli as mavsim_cli
     from sitl.studies import cli as studies_cli
@@ -22,6 +23,7 @@ def build_parser() -> argparse.ArgumentParser:
     fastsim_cli.register(sub)
     studies_cli.register(sub)
     mavsim_cli.register(sub)
+    fly_cli.register(sub)
     return parser
 
 
