@@ -148,7 +148,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         cfg, mission, obstacles = _inputs(args)
     except InputError as exc:
-        print(f"sitl fly: {exc}", file=sys.stderr)
+        print("sitl fly: " + " ".join(str(exc).split()), file=sys.stderr)  # one line
         return 2
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
