@@ -49,10 +49,14 @@ from companion.drivers.can_link import from_message, to_message
 from companion.drivers.lw20.driver import LW20Driver, LW20Settings
 from companion.drivers.serial_link import LinkLostError
 from companion.drivers.t79.driver import T79Driver
+from companion.drivers.usharp import codec as usharp_codec
+from companion.drivers.usharp.driver import PollWindow, UsharpDriver
 from companion.errors import DriverConfigError
 from companion.link.frames import LocalFrame, ned_yaw_to_enu_rad
+from sitl.devices.can_emulator import CanEmulator
 from sitl.devices.lw20_emulator import LW20Device
 from sitl.devices.t79_emulator import T79Emulator, TrueTarget
+from sitl.devices.usharp_emulator import UsharpHubEmulator
 from sitl.fastsim.sensors import SimSensor
 from sitl.fastsim.world import Circle, Obstacles
 from sitl.mavsim.harness import DEFAULT_HOME, Sitl, SitlConfig
@@ -187,6 +191,10 @@ class MemoryBus(can.BusABC):
         if self.peer is not None:
             self.peer._queue.append(msg)
 
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        del timeout  # never waits: the sim clock does not move while anyone waits
+        return super().recv(0.0)
+
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         del timeout
         return (self._queue.popleft() if self._queue else None), False
@@ -294,38 +302,25 @@ class LW20Serial:
             self.loop.run_until_complete(self.task)
 
 
-class T79Bus:
-    """Every T-79 of one CAN bus: ``T79Emulator``s and the real ``T79Driver`` on a ``MemoryBus``.
+class CanDevices:
+    """Emulated CAN devices on one ``MemoryBus`` pair; ``serve`` is one pass of their loop.
 
-    ``pump`` is one pass of the emulators' serving loop (``CanEmulator.respond`` for every
-    frame the host sent, then their periodic output), then the driver's own receive step
-    (``T79Driver.step``, which its worker thread runs on the aircraft) until the bus is
-    empty; every completed scan goes to the sink.
+    One pass of ``sitl.devices.can_emulator.serve`` without blocking: every emulator
+    ``respond``s to each frame the host sent, then gives its periodic output. Powered off,
+    the devices hear nothing and say nothing.
     """
 
     on_loop = False
 
-    def __init__(self, sensors: Sequence[tuple[int, SensorConfig]], sitl: Sitl,
-                 rng: np.random.Generator, sink: Sink) -> None:
-        clock = SimClock(sitl)
-        self.sensor_ids = tuple(s.id for _, s in sensors)
+    def __init__(self, channel: str) -> None:
         self.powered = True
-        self.host, self.device = MemoryBus.pair("t79")
-        self.emulators = []
-        for index, s in sensors:
-            tr = s.transport
-            assert isinstance(tr, CanTransport)
-            self.emulators.append(T79Emulator(
-                self.device, RadarTruth(index, s, sitl, rng), radar_id=tr.radar_id,
-                rate_hz=s.rate_hz, azimuth_sign=tr.azimuth_sign, clock=clock))
-        self.driver = T79Driver([s for _, s in sensors], bus=self.host, clock=clock)
-        self.sink = sink
-        self.driver.open()  # sends the start command
+        self.host, self.device = MemoryBus.pair(channel)
+        self.emulators: list[CanEmulator] = []
 
-    def pump(self, t: float) -> None:
+    def serve(self, t: float) -> None:
         while (msg := self.device.recv(0.0)) is not None:
             if not self.powered:
-                continue  # a radar without power hears nothing
+                continue
             try:
                 frame = from_message(msg)
             except CanFrameError:
@@ -337,6 +332,37 @@ class T79Bus:
             for e in self.emulators:
                 for f in e.respond(None, t):
                     self.device.send(to_message(f))
+
+    def close(self) -> None:
+        self.device.shutdown()
+
+
+class T79Bus(CanDevices):
+    """Every T-79 of one CAN bus: ``T79Emulator``s and the real ``T79Driver`` on a ``MemoryBus``.
+
+    ``pump`` serves the emulators, then runs the driver's own receive step
+    (``T79Driver.step``, which its worker thread runs on the aircraft) until the bus is
+    empty, at least once (it re-sends the start command to a radar silent for 1 s); every
+    completed scan goes to the sink.
+    """
+
+    def __init__(self, sensors: Sequence[tuple[int, SensorConfig]], sitl: Sitl,
+                 rng: np.random.Generator, sink: Sink) -> None:
+        super().__init__("t79")
+        clock = SimClock(sitl)
+        self.sensor_ids = tuple(s.id for _, s in sensors)
+        for index, s in sensors:
+            tr = s.transport
+            assert isinstance(tr, CanTransport)
+            self.emulators.append(T79Emulator(
+                self.device, RadarTruth(index, s, sitl, rng), radar_id=tr.radar_id,
+                rate_hz=s.rate_hz, azimuth_sign=tr.azimuth_sign, clock=clock))
+        self.driver = T79Driver([s for _, s in sensors], bus=self.host, clock=clock)
+        self.sink = sink
+        self.driver.open()  # sends the start command
+
+    def pump(self, t: float) -> None:
+        self.serve(t)
         scans = self.driver.step(0.0)
         while self.host.pending:
             scans += self.driver.step(0.0)
@@ -345,7 +371,53 @@ class T79Bus:
 
     def close(self) -> None:
         self.driver.close()
-        self.device.shutdown()
+        super().close()
+
+
+class UsharpHub(CanDevices):
+    """A µSharp Patch hub (``UsharpHubEmulator``) and the real ``UsharpDriver``.
+
+    The driver's poll is stepped (``request``, ``listen`` each buffered frame, ``finish``
+    once its period is over: the same calls ``UsharpDriver.poll`` makes); each cycle's
+    ``Scan`` goes to the sink. Each sector's truth is the fast-time radar model over that
+    sector's 45° (``RadarTruth``), ranges only: the hub reports no angle. The INIT /
+    CHECK_LED / REQ_STATE handshake (``initialise``, a 1.5 s LED self-test wait) is not
+    flown: the driver polls data regardless, as the reference driver does.
+    """
+
+    def __init__(self, index: int, sensor: SensorConfig, sitl: Sitl, rng: np.random.Generator,
+                 sink: Sink) -> None:
+        super().__init__("usharp")
+        clock = SimClock(sitl)
+        self.sensor_ids = (sensor.id,)
+        self.driver = UsharpDriver(sensor, bus=self.host, clock=clock)
+        truths = {k: RadarTruth(index, replace(
+            sensor, fov_rad=usharp_codec.SECTOR_WIDTH_RAD,
+            mount_yaw_rad=sensor.mount_yaw_rad + usharp_codec.sector_bearing_rad(k)),
+            sitl, rng) for k in self.driver.sectors}
+
+        def ranges(t: float) -> dict[int, list[float]]:
+            return {k: [x.range_m for x in truth(t)] for k, truth in truths.items()}
+
+        self.emulators.append(UsharpHubEmulator(self.device, ranges, present=truths,
+                                                max_range_m=sensor.range_m, clock=clock))
+        self.sink = sink
+        self.driver.open()
+        self.window: PollWindow | None = None
+
+    def pump(self, t: float) -> None:
+        self.serve(t)
+        if self.window is None:
+            self.window = self.driver.request()
+        while self.host.pending:
+            self.driver.listen(self.window, 0.0)
+        if t >= self.window.start + self.driver.period_s:
+            self.sink(self.driver.finish(self.window).scan)
+            self.window = self.driver.request()
+
+    def close(self) -> None:
+        self.driver.close()
+        super().close()
 
 
 def _with_transport(sensors: Sequence[SensorConfig]) -> list[SensorConfig]:
@@ -364,7 +436,7 @@ def _with_transport(sensors: Sequence[SensorConfig]) -> list[SensorConfig]:
     return out
 
 
-SUPPORTED = ("mmi", "lwnx", "t79")
+SUPPORTED = ("mmi", "lwnx", "t79", "usharp")
 
 
 def check_layout(cfg: Config) -> list[SensorConfig]:
@@ -395,7 +467,9 @@ def build_devices(cfg: Config, sitl: Sitl, loop: SimLoop, rng: np.random.Generat
     buses: dict[tuple[str, str], list[tuple[int, SensorConfig]]] = {}
     for i, s in enumerate(check_layout(cfg)):
         tr = s.transport
-        if isinstance(tr, CanTransport):
+        if isinstance(tr, CanTransport) and tr.protocol == "usharp":
+            devices.append(UsharpHub(i, s, sitl, rng, sink))
+        elif isinstance(tr, CanTransport):
             buses.setdefault((tr.interface, tr.channel), []).append((i, s))
         else:
             devices.append(LW20Serial(s, sitl, loop, sink))

@@ -99,7 +99,8 @@ def test_the_radar_reaches_the_core_through_the_t79_driver_at_its_rate():
     assert abs(len(seen) - 3.0 * 20.0) <= 2
     assert [m.t for m, _ in seen] == sorted(m.t for m, _ in seen)
     last, clearance = seen[-1]
-    assert last.ranges_m.size == 1 and abs(last.ranges_m[0] - clearance) < 1.5
+    # the clearance is sampled every guidance tick: 0.1 s = 1.5 m at 15 m/s
+    assert last.ranges_m.size == 1 and abs(last.ranges_m[0] - clearance) < 2.0
     assert last.radial_speed_mps is not None and last.radial_speed_mps[0] < -10.0  # closing
     on_wire = sum(2 + m.ranges_m.size for m, _ in seen)  # SOF, a frame per target, EOF
     assert health["radar0"].frames == on_wire and health["radar0"].malformed == 0

@@ -43,8 +43,8 @@ def test_obstacles_are_east_north_radius():
 
 @pytest.mark.parametrize(("sensors", "says"), [
     ("sensors: []\n", "no sensor"),
-    ("sensors:\n  - {id: r, kind: radar, transport: {kind: can, protocol: usharp}}\n",
-     "no emulator for protocol 'usharp'"),
+    ("sensors:\n  - {id: r, kind: radar, transport: {kind: serial, port: /dev/x}}\n",
+     "cannot use protocol 'mmi'"),
     ("sensors:\n  - {id: r, kind: radar, transport: {kind: can, protocol: bogus}}\n",
      "no driver for protocol 'bogus'"),
 ])

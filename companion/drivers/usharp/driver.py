@@ -23,7 +23,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import can
 
@@ -65,6 +65,15 @@ def snr_byte_to_db(b: int) -> float:
 
 
 SNR_SCALES: dict[str, Callable[[int], float]] = {"raw": float, "serial_db": snr_byte_to_db}
+
+
+@dataclass
+class PollWindow:
+    """One poll: REQ_DATA sent at ``start``, the frames so far, the last at ``last_t``."""
+
+    start: float
+    last_t: float
+    parts: dict[int, list[codec.DataPart]] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -153,14 +162,31 @@ class UsharpDriver(ThreadedCanDriver):
 
     def poll(self) -> UsharpCycle:
         """Send REQ_DATA, listen one period, convert what came back."""
+        window = self.request()
+        while (remaining := window.start + self.period_s - self.clock()) > 0:
+            self.listen(window, remaining)
+        return self.finish(window)
+
+    # ``poll`` in three steps, so a caller on a simulated clock (sitl/inprocess.py) runs
+    # the same decode path without blocking: request, listen while the window is open
+    # (``listen(window, 0.0)`` takes one buffered frame), finish.
+
+    def request(self) -> PollWindow:
+        """Send REQ_DATA and open this poll's listening window."""
         start = self.clock()
         self.link.send(codec.encode_command(codec.Command.REQ_DATA))
-        parts: dict[int, list[codec.DataPart]] = {}
-        last_t = start
-        while (remaining := start + self.period_s - self.clock()) > 0:
-            if self._take(self.link.recv(remaining), parts):
-                last_t = self.clock()
-        return self._convert(parts, last_t)
+        return PollWindow(start, start)
+
+    def listen(self, window: PollWindow, timeout: float) -> bool:
+        """One frame (waiting up to ``timeout``) into ``window``; True if a hub frame."""
+        got = self._take(self.link.recv(timeout), window.parts)
+        if got:
+            window.last_t = self.clock()
+        return got
+
+    def finish(self, window: PollWindow) -> UsharpCycle:
+        """Convert what the window collected."""
+        return self._convert(window.parts, window.last_t)
 
     def run(self, sink: Callable[[Scan], None], stop: Callable[[], bool],
             initialise: bool = True) -> None:
