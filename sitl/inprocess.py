@@ -245,7 +245,6 @@ Sink = Callable[[Measurement], None]
 class Device(Protocol):
     """One emulated device and its real driver, on the sim clock."""
 
-    sensor_ids: tuple[str, ...]
     powered: bool
     on_loop: bool  # its driver runs on the SimLoop (asyncio)
 
@@ -261,20 +260,16 @@ class LW20Serial:
 
     def __init__(self, sensor: SensorConfig, sitl: Sitl, loop: SimLoop, sink: Sink) -> None:
         clock = SimClock(sitl)
-        self.sensor_ids = (sensor.id,)
         self.sitl = sitl
         self.truth = LaserTruth(sensor, sitl.obstacles)
         self.truth.publish(sitl.state)
         self.link = MemorySerial(LW20Device(self.truth, max_range_m=sensor.range_m), clock)
-        protocol = sensor.transport.protocol if isinstance(sensor.transport,
-                                                           SerialTransport) else "mmi"
 
         async def opener() -> MemorySerial:
             return self.link
 
-        self.driver = LW20Driver(LW20Settings.from_sensor(replace(sensor, transport=None),
-                                                          protocol=protocol),
-                                 clock=clock, opener=opener)
+        # the sensor's protocol (mmi/lwnx) and mode (lidar: the servo scan), as on the aircraft
+        self.driver = LW20Driver(LW20Settings.from_sensor(sensor), clock=clock, opener=opener)
         self.loop = loop
 
         async def feed() -> None:
@@ -350,7 +345,6 @@ class T79Bus(CanDevices):
                  rng: np.random.Generator, sink: Sink) -> None:
         super().__init__("t79")
         clock = SimClock(sitl)
-        self.sensor_ids = tuple(s.id for _, s in sensors)
         for index, s in sensors:
             tr = s.transport
             assert isinstance(tr, CanTransport)
@@ -389,7 +383,6 @@ class UsharpHub(CanDevices):
                  sink: Sink) -> None:
         super().__init__("usharp")
         clock = SimClock(sitl)
-        self.sensor_ids = (sensor.id,)
         self.driver = UsharpDriver(sensor, bus=self.host, clock=clock)
         truths = {k: RadarTruth(index, replace(
             sensor, fov_rad=usharp_codec.SECTOR_WIDTH_RAD,
@@ -611,6 +604,7 @@ class Flight:
         self._closed = True
         for d in self.devices:
             d.close()
+        self.loop.run_until_complete(self.loop.shutdown_asyncgens())
         self.loop.close()
         self.sitl.close()
 
