@@ -229,6 +229,7 @@ def test_closed_loop_passes_a_static_obstacle_outside_r_s_and_rejoins(speed, ome
     assert traj[abeam, 1] < 0
 
 
+@pytest.mark.slow  # 3.5-5.4 s under the lean tier's load: the slow tier
 def test_closed_loop_head_on_mover_passes_on_the_configured_side():
     cfg = scaled(12.0, 168.0)
     left = replace(cfg, avoidance=replace(cfg.avoidance, head_on_side="left"))

@@ -118,7 +118,9 @@ can = st.builds(lambda protocol, channel, bitrate, radar_id, sign: {
     st.integers(10_000, 8_000_000), st.integers(0, 9), st.sampled_from([-1, 1]))
 
 
-@settings(deadline=None)  # the first example pays for loading on a busy machine
+# deadline: the first example pays for loading on a busy machine; 50 examples keep the
+# lean tier's budget (each builds up to four sensors and dumps and parses them twice)
+@settings(deadline=None, max_examples=50)
 @given(st.lists(st.one_of(st.none(), serial, can), min_size=1, max_size=4),
        st.integers(1, 450).map(lambda n: n / 10) | st.none())
 def test_transports_and_optional_keys_round_trip(transports: list, angular: float | None

@@ -66,6 +66,7 @@ def test_scenario_sets_are_fixed_by_the_seed_and_prefix_stable(layout):
     assert sa[0].metric == sb[0].metric
 
 
+@pytest.mark.slow  # 3.5-5.4 s under the lean tier's load: the slow tier
 def test_a_lane_of_a_layout_batch_equals_that_lane_run_alone(layout):
     cfg = layout("set_c.yaml")
     scen = generate(5, 2, cfg)
