@@ -71,6 +71,13 @@ def load_key(path: str, key: str = "mavlink.signing.key_file") -> bytes:
     return key_bytes
 
 
+def signed_frame(data: bytes) -> bool:
+    """Whether a frame pymavlink refused as "Invalid signature" carried a signature at all
+    (False: it was unsigned), so the two are counted apart."""
+    return len(data) > 2 and data[0] == mav.PROTOCOL_MARKER_V2 and bool(
+        data[2] & mav.MAVLINK_IFLAG_SIGNED)
+
+
 def signing_timestamp(unix_s: float) -> int:
     """MAVLink's signing timestamp of a wall-clock time (10 µs since 2015-01-01)."""
     return int((max(unix_s, SIGNING_EPOCH_UNIX_S) - SIGNING_EPOCH_UNIX_S) * 100_000)

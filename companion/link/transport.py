@@ -50,7 +50,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 from companion.config import MavlinkConfig
 from companion.errors import ConfigError
 from companion.link.commands import all_finite
-from companion.link.signing import SigningState, signing_state
+from companion.link.signing import SigningState, signed_frame, signing_state
 
 log = logging.getLogger("companion.link")
 
@@ -296,10 +296,7 @@ class MavlinkLink:
         kind = msg.get_type()
         if kind == "BAD_DATA":
             if msg.reason == "Invalid signature":
-                data = msg.data
-                signed = len(data) > 2 and data[0] == mav.PROTOCOL_MARKER_V2 and (
-                    data[2] & mav.MAVLINK_IFLAG_SIGNED)
-                if signed:
+                if signed_frame(msg.data):
                     self.bad_signature += 1
                 else:
                     self.unsigned_rejected += 1

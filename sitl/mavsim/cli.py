@@ -7,6 +7,9 @@ listening there, ``udpin:HOST:PORT`` listens); ``--speedup K`` runs the clock K 
 seeing this vehicle's world (``sitl.mavsim.lw20_truth``): the multi-process tier's laser.
 ``--boot S`` powers on as ArduPlane does (INITIALISING and no home for S seconds, then
 INITIAL_MODE); ``--param NAME=VALUE`` sets an ArduPlane parameter (repeatable).
+``--signing-key FILE`` signs every channel with the key in FILE (32 raw bytes, 64 hex
+digits or a MAVProxy passphrase, as the companion's ``mavlink.signing.key_file``) and drops
+unsigned frames as ArduPilot does (docs/mavlink_sitl.md "Signing").
 """
 
 from __future__ import annotations
@@ -17,6 +20,7 @@ import sys
 from pathlib import Path
 
 from companion.config import ConfigError, load_config
+from companion.link.signing import load_key
 from sitl.fastsim.world import Circle
 from sitl.flight.params import ParamError
 from sitl.mavsim.harness import Sitl, SitlConfig
@@ -76,6 +80,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="power on in INITIALISING for S seconds, then INITIAL_MODE")
     p.add_argument("--param", type=_param, action="append", default=[], metavar="NAME=VALUE",
                    help="ArduPlane parameter, e.g. GUIDED_P=12000 (repeatable)")
+    p.add_argument("--signing-key", metavar="FILE",
+                   help="MAVLink 2 signing key file (raw, hex or passphrase)")
     p.set_defaults(func=run)
 
 
@@ -97,9 +103,15 @@ def run(args: argparse.Namespace) -> int:
         print(f"sitl autopilot: --layout {args.layout}: {exc}", file=sys.stderr)
         return 2
     try:
+        key = load_key(args.signing_key, "--signing-key") if args.signing_key else None
+    except ConfigError as exc:
+        print(f"sitl autopilot: {exc}", file=sys.stderr)
+        return 2
+    try:
         config = SitlConfig(mission=mission, obstacles=tuple(args.obstacle),
                             initial_mode=MODES_BY_NAME[args.mode] if args.mode else None,
-                            truth_log=args.truth_log, boot_s=args.boot, params=dict(args.param))
+                            truth_log=args.truth_log, boot_s=args.boot, params=dict(args.param),
+                            signing_key=key)
     except (ParamError, ValueError) as exc:
         print(f"sitl autopilot: {exc}", file=sys.stderr)
         return 2
@@ -121,7 +133,8 @@ def run(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGTERM, _stop)
     print(f"sitl autopilot: GCS {args.gcs}, companion {args.companion}, "
           f"speedup {args.speedup:g}, mode {MODE_NAMES[sitl.vehicle.mode]}, "
-          f"{len(mission) - 1 if mission else 0} mission items", flush=True)
+          f"{len(mission) - 1 if mission else 0} mission items"
+          f"{', signed' if key is not None else ''}", flush=True)
     if lw20 is not None:  # the emulator is attached exactly when an LW20 is configured
         print(f"sitl autopilot: LW20 {lw20.id} on {args.lw20_pty}", flush=True)
     try:
@@ -130,5 +143,9 @@ def run(args: argparse.Namespace) -> int:
         if emulator is not None:
             emulator.stop()
         sitl.close()
-    print(f"sitl autopilot: stopped at t={sitl.t_s:.1f} s", flush=True)
+    chans = sitl.server.channels.values()
+    rejected = (f", rejected {sum(c.unsigned_rejected for c in chans)} unsigned and "
+                f"{sum(c.bad_signature for c in chans)} badly signed frames"
+                if key is not None else "")
+    print(f"sitl autopilot: stopped at t={sitl.t_s:.1f} s{rejected}", flush=True)
     return 0

@@ -44,6 +44,7 @@ from sitl.mavsim.plane import (
     PlaneVehicle,
 )
 from sitl.mavsim.routing import Router
+from sitl.mavsim.signing import VehicleSigning
 from sitl.mavsim.telemetry import (
     AUTOPILOT_VERSION,
     DATA_STREAMS,
@@ -83,8 +84,9 @@ def _cmd(msg: mav.MAVLink_message) -> Cmd:
 class MavlinkServer:
     """All channels of one vehicle. ``state`` (the flight sim's) is read, never written."""
 
-    def __init__(self, vehicle: PlaneVehicle) -> None:
+    def __init__(self, vehicle: PlaneVehicle, signing_key: bytes | None = None) -> None:
         self.vehicle = vehicle
+        self.signing = VehicleSigning(signing_key)
         self.telemetry = TelemetryEncoder(vehicle)
         self.missions = MissionServer(vehicle, self.telemetry)
         self.params = ParamServer(vehicle.params)
@@ -102,6 +104,7 @@ class MavlinkServer:
             "SET_POSITION_TARGET_GLOBAL_INT": self._on_position_target,
             "REQUEST_DATA_STREAM": self._on_request_data_stream,
             "TIMESYNC": self._on_timesync,
+            "SETUP_SIGNING": self._on_setup_signing,
             "HEARTBEAT": lambda ch, msg, state: None,
         }
         self._commands = {
@@ -130,6 +133,8 @@ class MavlinkServer:
     def add_channel(self, channel: Channel) -> Channel:
         if channel.name in self.channels:
             raise ValueError(f"channel {channel.name!r} already exists")
+        if self.signing.on:
+            self.signing.apply(channel, len(self.channels))
         self.channels[channel.name] = channel
         self._schedules[channel.name] = StreamSchedule()
         return channel
@@ -223,6 +228,12 @@ class MavlinkServer:
     def _on_timesync(self, ch: Channel, msg: mav.MAVLink_message, state: AircraftState) -> None:
         if msg.tc1 == 0:  # a request: answer with our clock (ns), echoing theirs
             ch.send(mav.MAVLink_timesync_message(int(state.t_s * 1e9), msg.ts1))
+
+    def _on_setup_signing(self, ch: Channel, msg: mav.MAVLink_message,
+                          state: AircraftState) -> None:
+        refusal = self.signing.setup_signing(msg, self.vehicle.armed, list(self.channels.values()))
+        if refusal is not None:  # GCS_MAVLINK::send_text: to the asking channel only
+            ch.send(mav.MAVLink_statustext_message(mav.MAV_SEVERITY_WARNING, refusal.encode()))
 
     # ---- commands ------------------------------------------------------------------------------
 

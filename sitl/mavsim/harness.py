@@ -23,6 +23,7 @@ from pathlib import Path
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
+from companion.link.signing import KEY_LEN
 from sitl.fastsim.world import Circle
 from sitl.flight.aircraft import Aircraft, AircraftState
 from sitl.flight.autopilot import LowLevelAutopilot
@@ -52,7 +53,9 @@ class SitlConfig:
     for ``boot_s`` seconds, then ``initial_mode`` or, if None, the INITIAL_MODE parameter
     (MANUAL). ``params``: ArduPlane parameter values over this airframe's defaults
     (``sitl.flight.params``), e.g. ``{"GUIDED_P": 12000}``; one live set that the
-    autopilot, the mode logic and the PARAM protocol share.
+    autopilot, the mode logic and the PARAM protocol share. ``signing_key``: 32 bytes, MAVLink 2
+    signing on every channel from the start, as if stored by an earlier SETUP_SIGNING
+    (``sitl.mavsim.signing``).
     """
 
     home: Home = DEFAULT_HOME
@@ -70,8 +73,11 @@ class SitlConfig:
     truth_log: Path | None = None
     truth_rate_hz: float = 10.0
     params: Mapping[str, float] = field(default_factory=dict)
+    signing_key: bytes | None = None
 
     def __post_init__(self) -> None:
+        if self.signing_key is not None and len(self.signing_key) != KEY_LEN:
+            raise ValueError(f"signing_key must be {KEY_LEN} bytes, got {len(self.signing_key)}")
         if self.initial_mode is not None and self.initial_mode not in EMULATED:
             raise ValueError(f"initial_mode {self.initial_mode} not one of "
                              + ", ".join(f"{m} {MODE_NAMES[m]}" for m in EMULATED))
@@ -110,7 +116,7 @@ class Sitl:
             mode = AUTO if len(cfg.mission) > 1 else LOITER
         self.vehicle = PlaneVehicle(home=home, params=self.params, mode=mode,
                                     mission=list(cfg.mission), boot_s=cfg.boot_s)
-        self.server = MavlinkServer(self.vehicle)
+        self.server = MavlinkServer(self.vehicle, cfg.signing_key)
         self.control = FlightControl(self.sim.autopilot)
         self.obstacles = obstacles_of(cfg.obstacles)
         self.truth = (TruthLog(cfg.truth_log, self.obstacles, cfg.truth_rate_hz)
@@ -126,10 +132,11 @@ class Sitl:
     # ---- links ---------------------------------------------------------------------------
 
     def connect(self, name: str = "gcs", sysid: int = GCS_SYSID,
-                compid: int = GCS_COMPID) -> MemoryClient:
-        """Attach an in-memory MAVLink client (fast-time tier) speaking as (sysid, compid)."""
+                compid: int = GCS_COMPID, secure: bool = False) -> MemoryClient:
+        """Attach an in-memory MAVLink client (fast-time tier) speaking as (sysid, compid);
+        ``secure``: as ArduPilot's USB channel 0, unsigned frames accepted with signing on."""
         ours, theirs = MemoryTransport.pair()
-        self.server.add_channel(Channel(name, ours))
+        self.server.add_channel(Channel(name, ours, secure=secure))
         return MemoryClient(theirs, sysid, compid)
 
     def add_udp(self, name: str, endpoint: str) -> Channel:

@@ -20,6 +20,8 @@ from typing import Protocol
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
+from companion.link.signing import signed_frame
+
 AUTOPILOT_SYSID = 1
 AUTOPILOT_COMPID = mav.MAV_COMP_ID_AUTOPILOT1
 
@@ -109,15 +111,22 @@ class Channel:
 
     Malformed bytes are counted in ``bad_frames`` and dropped (pymavlink's robust parser
     yields ``BAD_DATA`` instead of raising), so a noisy client never stops the vehicle.
+    With signing on (``sitl.mavsim.signing``), refused frames are counted apart:
+    ``unsigned_rejected`` and ``bad_signature``. ``secure``: ArduPilot's channel 0 (USB),
+    which accepts unsigned frames even with signing on.
     """
 
     def __init__(self, name: str, transport: Transport,
-                 sysid: int = AUTOPILOT_SYSID, compid: int = AUTOPILOT_COMPID) -> None:
+                 sysid: int = AUTOPILOT_SYSID, compid: int = AUTOPILOT_COMPID,
+                 secure: bool = False) -> None:
         self.name = name
         self.transport = transport
         self.mav = mav.MAVLink(transport, srcSystem=sysid, srcComponent=compid)
         self.mav.robust_parsing = True
+        self.secure = secure
         self.bad_frames = 0
+        self.unsigned_rejected = 0
+        self.bad_signature = 0
 
     def send(self, msg: mav.MAVLink_message) -> None:
         self.mav.send(msg)
@@ -132,10 +141,14 @@ class Channel:
             return []
         good = []
         for msg in self.mav.parse_buffer(data) or []:
-            if msg.get_type() == "BAD_DATA":
-                self.bad_frames += 1
-            else:
+            if msg.get_type() != "BAD_DATA":
                 good.append(msg)
+            elif msg.reason != "Invalid signature":
+                self.bad_frames += 1
+            elif signed_frame(msg.data):
+                self.bad_signature += 1
+            else:
+                self.unsigned_rejected += 1
         return good
 
     def close(self) -> None:
