@@ -105,7 +105,8 @@ def run(args: argparse.Namespace) -> int:
     try:
         key = load_key(args.signing_key, "--signing-key") if args.signing_key else None
     except ConfigError as exc:
-        print(f"sitl autopilot: {exc}", file=sys.stderr)
+        print(f"sitl autopilot: --signing-key {args.signing_key}: expected {exc.allowed}",
+              file=sys.stderr)
         return 2
     try:
         config = SitlConfig(mission=mission, obstacles=tuple(args.obstacle),

@@ -48,17 +48,18 @@ class VehicleSigning:
         self.timestamp = 0
         self.streams: dict[tuple[int, int, int], int] = {}  # shared by every channel
         if key is not None:
-            self.set_key(key, signing_timestamp(time.time()))
+            now = signing_timestamp(time.time())
+            self.set_key(key, now, now)
 
     @property
     def on(self) -> bool:
         return self.key is not None
 
-    def set_key(self, key: bytes, timestamp: int) -> None:
-        """Signing with ``key`` from ``timestamp`` on; all-zero key and timestamp: off."""
+    def set_key(self, key: bytes, stored_timestamp: int, timestamp: int) -> None:
+        """Signing with ``key`` from ``timestamp`` on; all-zero key and stored timestamp: off."""
         if len(key) != KEY_LEN:
             raise ValueError(f"a signing key is {KEY_LEN} bytes, got {len(key)}")
-        if timestamp == 0 and not any(key):
+        if stored_timestamp == 0 and not any(key):
             self.key = None
         else:
             self.key, self.timestamp = bytes(key), timestamp
@@ -80,7 +81,8 @@ class VehicleSigning:
         """SETUP_SIGNING: load its key on every channel; the refusal text if not taken."""
         if armed:
             return ARMED_REFUSAL
-        self.set_key(bytes(msg.secret_key), int(msg.initial_timestamp) + ONE_MINUTE)
+        stored = int(msg.initial_timestamp)
+        self.set_key(bytes(msg.secret_key), stored, stored + ONE_MINUTE)
         for link_id, ch in enumerate(channels):
             self.apply(ch, link_id)
         return None
