@@ -5,7 +5,8 @@ routes each message between the channels as ArduPilot does (``sitl.mavsim.routin
 handles those meant for the vehicle (commands, modes, GUIDED setpoints, mission and
 parameter protocols, stream requests), then sends the telemetry that is due. Every
 COMMAND_LONG/COMMAND_INT gets a COMMAND_ACK; a command the emulation does not know gets
-``MAV_RESULT_UNSUPPORTED``.
+``MAV_RESULT_UNSUPPORTED``. With signing on (``sitl.mavsim.signing``) every channel signs,
+and frames it refuses never get here (the channel counts them).
 
 ArduPlane details kept on purpose (docs/mavlink_sitl.md lists the source of each):
 - DO_REPOSITION only as COMMAND_INT (as COMMAND_LONG → UNSUPPORTED, as measured on Plane);
