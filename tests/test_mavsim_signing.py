@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import asyncio
 import hashlib
+import socket
 import struct
 import subprocess
 import sys
@@ -155,11 +156,17 @@ def test_the_cli_refuses_a_bad_key_file_in_one_line(tmp_path: Path, capsys, cont
 # ---- slow tier: the companion's link against the autopilot process ---------------------------
 
 
-def _companion_against_autopilot(tmp_path: Path, key: bytes) -> tuple[MavlinkLink, list, str]:
+def _companion_against_autopilot(tmp_path: Path, key: bytes
+                                 ) -> tuple[MavlinkLink, list, str, list]:
+    """Run the companion's link against the signed autopilot; also returns what a GCS with
+    the vehicle's key heard on the GCS port (the vehicle relays what it accepted)."""
     key_file = tmp_path / "vehicle.key"
     key_file.write_text(KEY.hex() + "\n")
     key_file.chmod(0o600)
-    port, gcs_port = free_udp_port(), free_udp_port()
+    port = free_udp_port()
+    gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    gcs.bind(("127.0.0.1", 0))
+    gcs_port = gcs.getsockname()[1]
     proc = subprocess.Popen(
         [sys.executable, "-m", "sitl.cli", "autopilot", "--gcs", f"udp:127.0.0.1:{gcs_port}",
          "--companion", f"udp:127.0.0.1:{port}", "--truth-log", str(tmp_path / "truth.jsonl"),
@@ -183,26 +190,39 @@ def _companion_against_autopilot(tmp_path: Path, key: bytes) -> tuple[MavlinkLin
 
     try:
         link, got = asyncio.run(main())
+        heard = mav.MAVLink(None, 255, 190)
+        SigningState(KEY, 9, accept_unsigned=False).install(heard)
+        heard.robust_parsing = True
+        gcs.setblocking(False)
+        relayed: list[mav.MAVLink_message] = []
+        while True:
+            try:
+                relayed += heard.parse_buffer(gcs.recv(65536)) or []
+            except BlockingIOError:
+                break
     finally:
+        gcs.close()
         proc.terminate()
         out, _ = proc.communicate(timeout=10)
     assert proc.returncode == 0, out
-    return link, got, out
+    return link, got, out, relayed
 
 
 @pytest.mark.slow
 def test_the_companion_link_locks_onto_the_signed_autopilot_with_the_same_key(tmp_path: Path):
-    link, got, out = _companion_against_autopilot(tmp_path, KEY)
+    link, got, out, relayed = _companion_against_autopilot(tmp_path, KEY)
     assert link.peers.autopilot is not None  # locked: the vehicle's heartbeat pinned it
     kinds = {m.get_type() for m in got}
     assert {"HEARTBEAT", "ATTITUDE", "GLOBAL_POSITION_INT"} <= kinds
     assert all(m.get_signed() for m in got) and link.frames_received == len(got)
     assert link.bad_signature == link.unsigned_rejected == 0
     assert "signed" in out and "rejected 0 unsigned and 0 badly signed" in out
+    ours = [m for m in relayed if m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 191]
+    assert ours and ours[0].get_signed()  # the vehicle took our signed heartbeat and relayed it
 
 
 @pytest.mark.slow
 def test_with_a_wrong_key_the_companion_rejects_everything_and_never_locks(tmp_path: Path):
-    link, got, out = _companion_against_autopilot(tmp_path, OTHER_KEY)
+    link, got, out, _ = _companion_against_autopilot(tmp_path, OTHER_KEY)
     assert got == [] and link.frames_received == 0 and ", signed" in out
     assert link.bad_signature >= 20 and link.peers.autopilot is None
