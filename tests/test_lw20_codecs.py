@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given
+from hypothesis import example, given
 from hypothesis import strategies as st
 
 from companion.drivers.lw20 import lwnx, mmi
@@ -64,8 +64,20 @@ garbage = st.one_of(
 )
 
 
+# A truncated packet whose last 0xAA claims more bytes than follow it: the parser waited for
+# them and never delivered the packet behind (the two falsifying examples found).
+_HOLDS_BACK = [
+    [(True, lwnx.Packet(0), bytes.fromhex("aa 00 01 00 aa 00 02"))],
+    [(False, lwnx.Packet(0), b"\x00")] * 3
+    + [(True, lwnx.Packet(0, bytes(3), True), bytes.fromhex("aa 40 00 aa"))],
+]
+
+
 @given(st.lists(st.tuples(st.booleans(), packets, garbage), min_size=1, max_size=8),
        st.integers(1, 7))
+@example(_HOLDS_BACK[0], 1)
+@example(_HOLDS_BACK[1], 1)
+@example(_HOLDS_BACK[1], 7)
 def test_stream_parser_resyncs_on_garbage_and_counts_it(
         items: list[tuple[bool, lwnx.Packet, bytes]], chunk: int) -> None:
     stream = b"".join((g if dirty else b"") + p.encode() for dirty, p, g in items)
@@ -85,6 +97,22 @@ def test_stream_parser_false_start_with_long_length_costs_one_byte() -> None:
     out = parser.feed(b"\xaa\x00\x67" + real + bytes(420))
     assert out == [lwnx.decode_packet(real)]
     assert parser.malformed == 2  # the false start, and the trailing zeros
+
+
+def test_stream_parser_false_start_waiting_for_bytes_does_not_hold_back_a_packet() -> None:
+    # The inner 0xAA of the garbage ("aa 00 02": 8 bytes of payload) claims 13 bytes; only
+    # 9 follow. The real packet must come out as soon as its last byte has arrived.
+    garbage = bytes.fromhex("aa 00 01 00 aa 00 02")
+    real = lwnx.read_request(0)
+    parser = lwnx.LwnxStreamParser(max_payload=64)
+    stream = garbage + real
+    for k, b in enumerate(stream[:-1]):
+        assert parser.feed(bytes([b])) == [], k
+    assert parser.feed(stream[-1:]) == [lwnx.decode_packet(real)]
+    assert (parser.malformed, parser.discarded_bytes) == (1, len(garbage))
+    # and the next packet is not counted as garbage
+    assert parser.feed(real) == [lwnx.decode_packet(real)]
+    assert (parser.malformed, parser.discarded_bytes) == (1, len(garbage))
 
 
 @given(st.integers(1, 2**11 - 1), st.data())

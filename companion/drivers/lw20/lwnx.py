@@ -8,6 +8,8 @@ Packet (research/protocols.md §1.4, little-endian)::
 WHY the parser validates length and CRC before it believes a 0xAA: 0xAA is a common byte
 inside data and garbage, so a start byte alone proves nothing; a failed candidate costs
 one byte and the scan resumes right after it, so no real packet behind garbage is lost.
+A candidate still waiting for the bytes its length claims may be a false start too, so it
+does not hold back a complete, valid packet that starts behind it (see ``feed``).
 Pure: the driver and the SITL emulator both use these functions.
 """
 
@@ -141,6 +143,27 @@ class LwnxStreamParser:
             self._in_garbage = True
             self.malformed += 1
 
+    def _complete_packet_behind_head(self) -> int | None:
+        """Offset of the first later 0xAA that starts a complete, CRC-valid packet.
+
+        WHY: the head candidate is waiting for the bytes its length claims. If it is a
+        false start (e.g. the last 0xAA of a garbage run, whose "length" is a real packet's
+        bytes), waiting would hold a complete packet behind it until up to
+        ``max_payload`` more bytes arrive, forever if the sender then goes quiet (a reply
+        to a request). Both can only be true at once if the head is a real packet whose
+        data embeds a whole valid packet, CRC included; then the embedded one wins.
+        """
+        j = self._buf.find(START, 1)
+        while j > 0:
+            try:
+                pkt, _ = decode_at_start(self._buf[j:], self.max_payload)
+            except LwnxError:
+                pkt = None
+            if pkt is not None:
+                return j
+            j = self._buf.find(START, j + 1)
+        return None
+
     def feed(self, data: bytes) -> list[Packet]:
         self._buf += data
         out: list[Packet] = []
@@ -156,7 +179,11 @@ class LwnxStreamParser:
                 self._discard(1)
                 continue
             if pkt is None:
-                break
+                behind = self._complete_packet_behind_head()
+                if behind is None:
+                    break
+                self._discard(behind)
+                continue
             del self._buf[:used]
             self._in_garbage = False
             out.append(pkt)
