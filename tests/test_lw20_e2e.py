@@ -180,22 +180,37 @@ def test_unplug_and_replug_recovers_without_restart(emulator: LW20PtyEmulator,
     assert_reproduces(got[marks["got"]:], emulator.device.sent[marks["sent"]:])
 
 
-def test_silence_triggers_reinitialisation(emulator: LW20PtyEmulator, link: Path) -> None:
-    driver = LW20Driver(settings(link, mmi_mode="stream", silence_s=0.5), clock=time.monotonic)
-    marks: dict[str, float] = {}
+@pytest.mark.parametrize("stall_s", [0.0, 0.45])
+def test_silence_triggers_reinitialisation(emulator: LW20PtyEmulator, link: Path,
+                                           stall_s: float) -> None:
+    """WHY counts of *samples sent*, not of measurements or wall times: under CPU load the
+    driver reads the pty in bursts, so when the 20th measurement is consumed dozens of
+    samples the unit sent before it rebooted may still be unread (seen: 40, which filled a
+    fixed count of 60 with no re-initialisation at all). Everything is split at the number
+    of samples on the wire when the unit rebooted, and the test waits, bounded, for 30
+    measurements of samples sent after it. ``stall_s`` blocks the event loop once before
+    the reboot, as a loaded CPU does, so that backlog is there on every run."""
+    silence_s = 0.5
+    driver = LW20Driver(settings(link, mmi_mode="stream", silence_s=silence_s),
+                        clock=time.monotonic)
+    marks: dict[str, int] = {}
 
     def reboot(got: list[Measurement]) -> None:
+        if len(got) == 5:
+            time.sleep(stall_s)  # ~44 samples pile up in the pty meanwhile
         if len(got) == 20:
             emulator.power_cycle()  # the unit reboots: streams stop until re-selected
-            marks["t"] = time.monotonic()
+            marks["sent"] = len(emulator.device.sent)  # nothing more until re-selected
 
-    got = asyncio.run(collect(driver, enough(60), during=reboot))
+    got = asyncio.run(collect(driver, lambda g: "sent" in marks and len(g) >= marks["sent"] + 30,
+                              timeout=10.0, during=reboot))
     assert driver.health["lw20"].reconnects >= 1
     assert emulator.device.state == "mmi" and emulator.device.streams
-    t0 = marks["t"]
-    assert not [m for m in got if t0 + 0.05 < m.t < t0 + 0.5]  # silent until re-initialised
-    resumed = [m for m in got if m.t > t0 + 0.5]
-    assert_reproduces(resumed, [s for s in emulator.device.sent if s[0] > t0])
+    k, sent = marks["sent"], emulator.device.sent
+    assert_reproduces(got[:k], sent[:k], minimum=20)  # every sample from before the reboot
+    # silent until re-initialised: nothing for silence_s after the last pre-reboot sample
+    assert got[k].t - got[k - 1].t > silence_s
+    assert_reproduces(got[k:], sent[k:])
 
 
 @pytest.mark.parametrize("protocol", ["mmi", "lwnx"])
