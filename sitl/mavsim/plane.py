@@ -28,7 +28,7 @@ in docs/mavlink_sitl.md ("verified against"). In short:
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
@@ -530,17 +530,22 @@ class PlaneVehicle:
             base.throttle = 0.0  # disarmed (forced, in flight): motor stopped, it glides
         if self.mode == GUIDED:
             if now - g.roll_t < ATTITUDE_TIMEOUT_S:
-                return replace(base, roll_rad=g.roll_rad)
+                base.roll_rad = g.roll_rad
+                return base
             if g.heading_type is not None:
-                return replace(base, course_rad=g.heading_rad, bank_limit_rad=g.bank_limit_rad,
-                               use_heading=g.heading_type == HEADING_HEADING,
-                               heading_seq=self._heading_cmds)
+                base.course_rad, base.bank_limit_rad = g.heading_rad, g.bank_limit_rad
+                base.use_heading = g.heading_type == HEADING_HEADING
+                base.heading_seq = self._heading_cmds
+                return base
         if self.mode in PILOT_MODES:  # no RC: neutral sticks, wings level, pitch 0
-            return replace(base, roll_rad=0.0, pitch_rad=0.0)
+            base.roll_rad, base.pitch_rad = 0.0, 0.0
+            return base
         if not nav.arrived and self.mode != AUTO:
             dn, de = t.north - state.north_m, t.east - state.east_m
             if math.hypot(dn, de) <= max(p.wp_radius_m, t.loiter_radius):
                 nav.arrived, nav.arrived_t = True, now
         if nav.arrived:
-            return replace(base, loiter=((t.north, t.east), t.loiter_radius, t.ccw))
-        return replace(base, path=(nav.prev, (t.north, t.east)))
+            base.loiter = ((t.north, t.east), t.loiter_radius, t.ccw)
+        else:
+            base.path = (nav.prev, (t.north, t.east))
+        return base  # a fresh Demand each call: set in place (dataclasses.replace cost 7 %)
