@@ -5,7 +5,7 @@ measurement carries its sensor id, its timestamp (the companion's monotonic cloc
 seconds, stamped by the shell; the core never reads a clock) and its own noise.
 
 Angles are radians, counter-clockwise from the sensor boresight (ENU convention of
-``shared/spec/math.md``). A sector-only sensor (a µSharp Patch radar) reports the sector
+``docs/maths.md``). A sector-only sensor (a µSharp Patch radar) reports the sector
 centre as bearing and a bearing σ from the sector width.
 
 "No return" is never a distance: drivers map lost-signal and out-of-range encodings to

@@ -3,7 +3,7 @@
 Drivers run at their own rates (an LW20 at 388 Hz, a radar at 20-90 Hz) and the guidance
 at ``guidance_rate_hz``; the inbox keeps, per sensor, the latest look that arrived since
 the last step and hands fusion exactly what the fast-time simulator's sensors hand it
-(sitl/sensors_sim.py): the latest sample once per step, ``fresh`` False and all-NaN
+(sitl/fastsim/sensors.py): the latest sample once per step, ``fresh`` False and all-NaN
 ranges when nothing new came. A faster sensor is decimated, as the simulator does.
 
 Shapes: a laser is one beam; a LIDAR sweep its beams; a radar frame is padded with NaN

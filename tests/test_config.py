@@ -38,7 +38,7 @@ def test_sensor_kind_defaults_follow_table_1() -> None:
     assert laser.range_m == 100.0 and laser.fov_rad == pytest.approx(math.radians(0.3))
     assert lidar.angular_step_rad == pytest.approx(math.radians(0.5))
     assert radar.range_m == 120.0 and radar.accuracy_m == 0.22 and radar.rate_hz == 90.0
-    # σ = A/3; angular σ: cross-range accuracy at half range at 3σ (math.md §0)
+    # σ = A/3; angular σ: cross-range accuracy at half range at 3σ (docs/maths.md §0)
     assert radar.sigma_range_m == pytest.approx(0.22 / 3)
     assert radar.sigma_bearing_rad == pytest.approx(math.atan(0.22 / 60.0) / 3)
     assert [s.id for s in cfg.sensors] == ["laser0", "lidar1", "radar2"]

@@ -1,5 +1,5 @@
 """LW20 codecs: LWNX packets/CRC/stream parser/cmd 44, MMI lines and requests, rates,
-no-return mapping and scan assembly. Pure, fast; known vectors from protocols.md §1.4."""
+no-return mapping and scan assembly. Pure, fast; known vectors from docs/protocols.md §1.4."""
 
 from __future__ import annotations
 

@@ -156,7 +156,7 @@ def test_no_frame_fill_0xffff_is_no_return() -> None:
 
 
 def test_snr_scales() -> None:
-    assert snr_byte_to_db(0xB8) == pytest.approx(25.05, abs=0.01)  # protocols.md §2.6
+    assert snr_byte_to_db(0xB8) == pytest.approx(25.05, abs=0.01)  # docs/protocols.md §2.6
     with LoopbackBus() as bus, pytest.raises(DriverConfigError, match="snr_scale"):
         UsharpDriver(radar_sensor(), bus=bus, snr_scale="dB")
 

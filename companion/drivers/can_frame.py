@@ -1,6 +1,6 @@
 """A CAN frame as the pure radar codecs see it: identifier, id width and payload.
 
-WHY not python-can's ``Message``: the codecs are pure (DESIGN.md: bytes in, typed frames
+WHY not python-can's ``Message``: the codecs are pure (docs/architecture.md: bytes in, typed frames
 out) and are fuzzed with millions of inputs, so they take a small immutable value that
 validates itself. The transport (``can_link.py``) converts to and from ``can.Message``.
 """

@@ -69,7 +69,7 @@ class PyserialLink:
 
 
 async def open_serial_link(port: str, baud: int) -> PyserialLink:
-    """Open ``port`` at ``baud`` 8N1, no flow control (LW20 defaults, protocols.md §1.1).
+    """Open ``port`` at ``baud`` 8N1, no flow control (LW20 defaults, docs/protocols.md §1.1).
 
     Raises ``OSError`` (incl. ``serial.SerialException``) if the port does not exist yet;
     the driver keeps retrying, which is how an unplugged device is picked up again.

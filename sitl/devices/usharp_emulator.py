@@ -1,4 +1,4 @@
-"""A simulated µSharp Patch CAN hub (protocols.md §2.7), built on the companion's codec.
+"""A simulated µSharp Patch CAN hub (docs/protocols.md §2.7), built on the companion's codec.
 
 It answers REQ_STATE with the state frame and each REQ_DATA with F1/F2 of every present
 radar, encoding the true ranges the ``ranges`` callback supplies (sector -> metres, any

@@ -211,7 +211,8 @@ class Aircraft:
         f["ic/q-rad_sec"] = 0.0
         f["ic/r-rad_sec"] = 0.0
         # JSBSim 1.3.3 IC wind trap: the IC computes airspeed as ground + wind but the sim uses
-        # ground - wind. Set the wind first, then the GROUND velocity = air + wind (jsbsim.md).
+        # ground - wind. Set the wind first, then the GROUND velocity = air + wind
+        # (docs/jsbsim_sitl.md).
         f["ic/vw-mag-fps"] = math.hypot(wn, we) / FT
         f["ic/vw-dir-deg"] = math.degrees(math.atan2(we, wn))
         f["ic/vn-fps"] = (airspeed_mps * math.cos(heading_rad) + wn) / FT

@@ -1,11 +1,11 @@
 """The LW20/C emulator seeing the SITL's world: true ranges from the vehicle's true pose.
 
-WHY it lives beside the SITL vehicle (tier 3, DESIGN.md "Three tiers"): the bytes the
+WHY it lives beside the SITL vehicle (tier 3, docs/architecture.md "Three tiers"): the bytes the
 companion's LW20 driver reads on its pty must be what the real sensor would send from
 where the aircraft really is. ``LaserTruth`` is the emulator's ``true_range(t, bearing)``
 callback: a ray from the aircraft's true position along body yaw + the layout's mount yaw
 (+ the servo bearing of a scanning LW20), cast into the SITL's obstacles with
-``sitl.world.cast_rays`` (the one ray caster every simulated device uses; the beam's
+``sitl.fastsim.world.cast_rays`` (the one ray caster every simulated device uses; the beam's
 half-divergence as the fast-time simulator's laser has it).
 
 Threads: the SITL's tick hook (the flight thread) publishes each autopilot tick's pose

@@ -1,7 +1,7 @@
 """The SITL's obstacles and its truth log (what really happened, for scoring and plots).
 
-Obstacles are the fast-time simulator's: ``sitl.world.Circle`` (x east, y north, radius,
-constant velocity) stacked into a one-lane ``sitl.world.Obstacles``, queried with the same
+Obstacles are the fast-time simulator's: ``sitl.fastsim.world.Circle`` (x east, y north, radius,
+constant velocity) stacked into a one-lane ``sitl.fastsim.world.Obstacles``, queried with the same
 ``centre_distance`` the metrics use, so a SITL flight and a fast-time run score the same
 geometry the same way.
 

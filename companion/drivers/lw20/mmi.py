@@ -3,7 +3,7 @@
 
 WHY both directions here: the driver encodes requests and parses replies; the SITL
 emulator parses requests and formats replies with these same functions, so the two ends
-cannot drift apart (DESIGN.md: one description of each protocol, two ends).
+cannot drift apart (docs/architecture.md: one description of each protocol, two ends).
 
 Wire facts (research/protocols.md §1.3): requests ``<type><channel><param>[,<value>]``
 with type ``? # $ %``, case-insensitive, ended by ``\\r`` or ``\\r\\n``; replies are the

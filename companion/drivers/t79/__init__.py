@@ -1,1 +1,1 @@
-"""Ainstein T-79 (ZOI firmware) range-azimuth radar on CAN (ainstein_can.md §1)."""
+"""Ainstein T-79 (ZOI firmware) range-azimuth radar on CAN (docs/protocols.md §4.1)."""

@@ -1,4 +1,4 @@
-"""Ainstein T-79 "ZOI" CAN codec (ainstein_can.md §1), pure: frames in, values out.
+"""Ainstein T-79 "ZOI" CAN codec (docs/protocols.md §4.1), pure: frames in, values out.
 
 Classic CAN, 11-bit ids, from AinsteinAI/ainstein_radar's ``radar_interface_t79``:
 

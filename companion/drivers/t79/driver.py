@@ -32,7 +32,7 @@ from companion.drivers.t79 import codec
 from companion.errors import DriverConfigError
 from companion.measurement import Scan
 
-MIN_RANGE_M = 0.5  # T-79 spec (ainstein_can.md §1)
+MIN_RANGE_M = 0.5  # T-79 spec (docs/protocols.md §4.1)
 STREAMS = {"raw": codec.StreamMask.RAW, "tracked": codec.StreamMask.TRACKED}
 
 

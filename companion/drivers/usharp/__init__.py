@@ -1,1 +1,1 @@
-"""Aerotenna µSharp Patch radars behind their CAN hub (protocols.md §2)."""
+"""Aerotenna µSharp Patch radars behind their CAN hub (docs/protocols.md §2)."""

@@ -1,4 +1,4 @@
-"""µSharp Patch CAN hub wire codec (protocols.md §2.2-2.4), pure: frames in, values out.
+"""µSharp Patch CAN hub wire codec (docs/protocols.md §2.2-2.4), pure: frames in, values out.
 
 Everything here comes from one public source, Aerotenna's 2017 ArduPilot fork
 (``AP_Proximity_uSharpPatch``); see ``docs/radars.md`` for what is [undocumented].

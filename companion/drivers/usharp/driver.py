@@ -1,6 +1,6 @@
 """µSharp Patch hub driver: python-can transport, init handshake, REQ_DATA polling.
 
-The hub only answers requests (protocols.md §2.5), so each cycle sends ``REQ_DATA`` and
+The hub only answers requests (docs/protocols.md §2.5), so each cycle sends ``REQ_DATA`` and
 listens for one poll period; frames of that window make one ``Scan``. Late or duplicate
 frames simply land in the next window (a later duplicate wins), so nothing is lost or
 double-counted by a slow hub.
@@ -40,7 +40,7 @@ MIN_RANGE_M = 0.5  # CAN header of the reference driver (the serial one says 0.3
 
 @dataclass(frozen=True)
 class UsharpTiming:
-    """Handshake delays (protocols.md §2.5), configurable because they come from one fork.
+    """Handshake delays (docs/protocols.md §2.5), configurable because they come from one fork.
 
     ``led_wait_s``: the hub's CHECK_LED self-test blinks for ~1.5 s and may not listen.
     """
@@ -58,7 +58,9 @@ class UsharpTiming:
 
 
 def snr_byte_to_db(b: int) -> float:
-    """The serial variant's 1-byte float (protocols.md §2.6); its use on CAN is [unverified]."""
+    """The serial variant's 1-byte float (docs/protocols.md §2.6).
+
+    Its use on CAN is [unverified]."""
     e = 32 - (b & 0x1F)
     m = 1.75 if b >= 224 else 1.5 if b >= 192 else 1.25 if b >= 160 else 1.0
     return 10.0 * math.log10(m * 2.0 ** e)
