@@ -25,7 +25,7 @@ from typing import Any, Literal, Union, get_args, get_origin, get_type_hints
 import yaml
 
 from companion import geometry
-from companion.errors import ConfigError, DriverConfigError
+from companion.errors import ConfigError, ConfigFileError, DriverConfigError
 
 SensorKind = Literal["laser", "lidar", "radar"]
 SENSOR_KINDS: tuple[str, ...] = get_args(SensorKind)
@@ -549,14 +549,40 @@ def _refuse_duplicates(node: yaml.Node, path: str, visited: set[int]) -> None:
             _refuse_duplicates(item, f"{path}[{i}]", visited)
 
 
+def _read(p: Path) -> str:
+    """The file's text; a ``ConfigFileError`` (one line, naming the file) if there is none."""
+    try:
+        return p.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        problem = "no such file"
+    except IsADirectoryError:
+        problem = "is a directory, not a YAML file"
+    except UnicodeDecodeError as exc:
+        problem = (f"not UTF-8 text (byte 0x{exc.object[exc.start]:02x} at offset "
+                   f"{exc.start})")
+    except OSError as exc:  # permission denied, an unreadable device, ...
+        problem = f"cannot be read ({exc.strerror or exc})"
+    raise ConfigFileError(p, problem) from None
+
+
 def load_config(path: str | Path) -> Config:
-    """Read and validate a YAML config file; errors name the file and the key."""
+    """Read and validate a YAML config file; errors name the file and the key.
+
+    A file that cannot be read (missing, a directory, not UTF-8), is empty (nothing but
+    comments) or is not YAML is a ``ConfigFileError``; a duplicate key or a bad value a
+    ``ConfigError`` naming the key.
+    """
     p = Path(path)
     try:
-        doc = yaml.load(p.read_text(encoding="utf-8"), Loader=_StrictLoader)
+        doc = yaml.load(_read(p), Loader=_StrictLoader)
     except yaml.YAMLError as exc:
-        raise ConfigError(str(p), "<unparseable YAML>", f"valid YAML ({exc})") from exc
-    return parse_config(doc if doc is not None else {})
+        mark = getattr(exc, "problem_mark", None)
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+        problem = getattr(exc, "problem", None) or exc
+        raise ConfigFileError(p, f"not valid YAML{where}: {problem}") from exc
+    if doc is None:
+        raise ConfigFileError(p, "is empty (no YAML mapping in it)")
+    return parse_config(doc)
 
 
 def _dump(obj: object) -> dict[str, Any]:

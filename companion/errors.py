@@ -1,11 +1,12 @@
 """The companion's one error tree, so a caller can catch by meaning, not by module.
 
 ``CompanionError`` is the root. ``ConfigError`` is a bad configuration value (raised at
-start, naming the dotted key); ``DriverError`` is anything a sensor driver reports:
-``DriverConfigError`` (a driver setting out of range, at construction), ``DeviceTimeout``
-(the device went silent), ``ProtocolError`` (bytes that are not the protocol);
-``LinkError`` is the MAVLink link. The classes that were ``ValueError`` before keep that
-base as well, so existing ``except ValueError`` callers keep working.
+start, naming the dotted key), ``ConfigFileError`` a config file that cannot be read;
+``DriverError`` is anything a sensor driver reports: ``DriverConfigError`` (a driver
+setting out of range, at construction), ``DeviceTimeout`` (the device went silent),
+``ProtocolError`` (bytes that are not the protocol); ``LinkError`` is the MAVLink link.
+The classes that were ``ValueError`` before keep that base as well, so existing
+``except ValueError`` callers keep working.
 """
 
 from __future__ import annotations
@@ -27,6 +28,15 @@ class ConfigError(CompanionError, ValueError):
         self.value = value
         self.allowed = allowed
         super().__init__(f"config key '{key}' = {value!r} is invalid: allowed {allowed}")
+
+
+class ConfigFileError(ConfigError):
+    """The config file itself cannot be read as YAML: missing, a directory, not UTF-8 text,
+    empty, or not YAML. ``key`` is the path; the message is ``path: problem``."""
+
+    def __init__(self, path: object, problem: str) -> None:
+        super().__init__(str(path), problem, "a readable UTF-8 YAML file")
+        self.args = (f"{path}: {problem}",)
 
 
 class DriverError(CompanionError):

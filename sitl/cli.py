@@ -2,12 +2,15 @@
 
 The simulator needs the ``[sitl]`` extra (JSBSim, matplotlib); the aircraft's base install
 does not carry it, so without it the command says so in one line instead of a traceback.
+Any other bad input is one line on stderr and exit status 2 (companion/cli/args.py).
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
+
+from companion.cli.args import Parser, dispatch
 
 SITL_EXTRA = ("jsbsim", "matplotlib")
 
@@ -18,7 +21,7 @@ def build_parser() -> argparse.ArgumentParser:
     from sitl.mavsim import cli as mavsim_cli
     from sitl.studies import cli as studies_cli
 
-    parser = argparse.ArgumentParser(prog="sitl", description=__doc__.split("\n")[0])
+    parser = Parser(prog="sitl", description=__doc__.split("\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
     fastsim_cli.register(sub)
     studies_cli.register(sub)
@@ -36,8 +39,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"sitl: {exc.name} is not installed; the simulator needs the [sitl] extra "
               "(pip install 'fixedwing-avoid[sitl]')", file=sys.stderr)
         return 2
-    args = parser.parse_args(argv)
-    return int(args.func(args))  # every subcommand sets func; argparse rejects the rest
+    return dispatch(parser, argv)
 
 
 if __name__ == "__main__":

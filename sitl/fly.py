@@ -22,7 +22,9 @@ import time
 from pathlib import Path
 from typing import Any
 
+from companion.cli.args import non_negative_int
 from companion.config import Config, ConfigError, load_config
+from companion.errors import ConfigFileError
 from sitl.fastsim.world import Circle
 from sitl.inprocess import Flight, LayoutError, check_layout, north_mission
 from sitl.mavsim.missions import MissionFileError, MissionItem, load_mission
@@ -50,12 +52,12 @@ def parse_obstacle(text: str) -> Circle:
 
 
 def _inputs(args: argparse.Namespace) -> tuple[Config, tuple[MissionItem, ...], tuple[Circle, ...]]:
-    if not args.layout.is_file():
-        raise InputError(f"--layout {args.layout}: no such file")
     try:
         cfg = load_config(args.layout)
         check_layout(cfg)
-    except (ConfigError, LayoutError, OSError) as exc:
+    except ConfigFileError as exc:  # its message starts with the path
+        raise InputError(f"--layout {exc}") from None
+    except (ConfigError, LayoutError) as exc:
         raise InputError(f"--layout {args.layout}: {exc}") from None
     obstacles = tuple(parse_obstacle(o) for o in args.obstacle)
     try:
@@ -148,7 +150,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         cfg, mission, obstacles = _inputs(args)
     except InputError as exc:
-        print("sitl fly: " + " ".join(str(exc).split()), file=sys.stderr)  # one line
+        print("sitl fly: error: " + " ".join(str(exc).split()), file=sys.stderr)  # one line
         return 2
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
@@ -181,7 +183,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="circular obstacle E,N,R[,VE,VN] in m (and m/s) about home (repeatable)")
     p.add_argument("--mission", type=Path, help="QGroundControl .plan or QGC WPL 110 file")
     p.add_argument("--seconds", type=float, default=80.0, help="simulated seconds to fly")
-    p.add_argument("--seed", type=int, default=1, help="sensor noise seed")
+    p.add_argument("--seed", type=non_negative_int, default=1, help="sensor noise seed")
     p.add_argument("--json", action="store_true", help="print the result as one JSON object")
     p.add_argument("--out", type=Path, default=Path("out/fly"), metavar="DIR",
                    help="where the truth log and the figure go")

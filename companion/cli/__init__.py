@@ -2,18 +2,22 @@
 
 ``companion run --config FILE`` (companion/app.py) and ``companion probe <device>``
 (companion/cli/probe.py); the console script is ``companion = "companion.cli:main"``.
+A bad input is one line on stderr and exit status 2 (companion/cli/args.py).
 """
 
 from __future__ import annotations
 
 import argparse
 
-from companion import app
-from companion.cli import probe
+from companion.cli.args import Parser, dispatch
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="companion", description=__doc__)
+    # imported here, not at the top, so ``sitl`` can import companion.cli.args cheaply
+    from companion import app
+    from companion.cli import probe
+
+    parser = Parser(prog="companion", description=__doc__)
     commands = parser.add_subparsers(dest="command", required=True)
     probe.register(commands)
     app.register(commands)
@@ -21,5 +25,4 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    return int(args.func(args))  # every subcommand sets func; argparse rejects the rest
+    return dispatch(build_parser(), argv)

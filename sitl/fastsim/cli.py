@@ -1,36 +1,25 @@
-"""``sitl scenarios``: the fast-time simulator's command, and the helpers every ``sitl``
-command of the ground side shares (argument types, JSON or table output, the one-line
-error guard).
+"""``sitl scenarios``: the fast-time simulator's command, and the JSON-or-table output
+the ground side's commands share (``emit``).
 
 Registered on the ``sitl`` parser by ``register``; the handler prints a table (or one
 JSON object with ``--json``) and writes its figures only when asked (``--plot``).
-Bad input (a missing or invalid layout file, a bad size) exits with code 2 and a message.
+Bad input (a missing or invalid layout file, a bad size) exits with code 2 and one line
+(``companion.cli.args``: the ranges at parse time, a ``ConfigError`` in ``sitl.cli.main``).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import sys
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from companion.cli.args import non_negative_int, positive_int
 from companion.config import ConfigError, load_config
 from sitl.fastsim.loop import SimSettings, layout_yaws, run
 from sitl.fastsim.metrics import collisions, summarise
 from sitl.fastsim.plots import save_trajectories
 from sitl.fastsim.scenarios import generate
-
-Handler = Callable[[argparse.Namespace], int]
-
-
-def positive_int(text: str) -> int:
-    """argparse type: an integer ≥ 1."""
-    v = int(text)
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
-    return v
 
 
 def emit(result: dict[str, Any], as_json: bool, text: str) -> None:
@@ -38,19 +27,11 @@ def emit(result: dict[str, Any], as_json: bool, text: str) -> None:
     print(json.dumps(result) if as_json else text)
 
 
-def guarded(handler: Handler) -> Handler:
-    """Turn a bad config or a missing file into one line on stderr and exit code 2."""
-    def wrapped(args: argparse.Namespace) -> int:
-        try:
-            return handler(args)
-        except (ConfigError, OSError) as exc:
-            print(f"sitl {args.command}: {exc}", file=sys.stderr)
-            return 2
-    return wrapped
-
-
 def cmd_scenarios(args: argparse.Namespace) -> int:
     cfg = load_config(args.layout)
+    if not cfg.sensors:
+        raise ConfigError("sensors", [], "at least one sensor (the simulator has nothing to "
+                          "see the obstacle with otherwise)")
     scen = generate(args.n, args.seed, cfg)
     res = run(scen.world, cfg, scen.noise_keys, layout_yaws(cfg, scen.n),
               SimSettings(record=args.plot is not None))
@@ -78,8 +59,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     """Add ``scenarios`` to the ``sitl`` parser's subcommands."""
     p = sub.add_parser("scenarios", help="run a seeded set of random collision-leading scenarios")
     p.add_argument("--layout", required=True, type=Path, help="layout/config YAML")
-    p.add_argument("--n", type=positive_int, default=50)
-    p.add_argument("--seed", type=int, default=1)
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--n", type=positive_int, default=50, help="number of scenarios")
+    p.add_argument("--seed", type=non_negative_int, default=1, help="scenario and noise seed")
+    p.add_argument("--json", action="store_true", help="print the result as one JSON object")
     p.add_argument("--plot", metavar="DIR", help="write one trajectory PNG per scenario")
-    p.set_defaults(func=guarded(cmd_scenarios))
+    p.set_defaults(func=cmd_scenarios)

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from companion.config import Config
+from companion.config import Config, ConfigError
 from sitl.fastsim.loop import DEFAULT_SETTINGS, RunResult, SimSettings, run
 from sitl.fastsim.metrics import Summary, Zones, summarise
 from sitl.fastsim.scenarios import ScenarioSet
@@ -23,7 +23,9 @@ def symmetric_yaws(cfg: Config, betas_rad: np.ndarray) -> np.ndarray:
     """(L, S) mount yaws: ±β on the paired sensors, forward ones unchanged."""
     sign = np.sign([s.mount_yaw_rad for s in cfg.sensors])
     if not np.any(sign):
-        raise ValueError("the layout has no ±β sensor pair (every sensor faces forward)")
+        raise ConfigError("sensors[*].mount_yaw_deg", [s.id for s in cfg.sensors],
+                          "a ±β sensor pair (a sensor mounted off the nose); every one faces "
+                          "forward or there is none")
     betas = np.asarray(betas_rad, dtype=float)[:, None]
     return np.where(sign == 0.0, 0.0, sign * betas)
 

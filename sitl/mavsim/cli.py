@@ -17,6 +17,7 @@ import sys
 from pathlib import Path
 
 from companion.config import ConfigError, load_config
+from companion.errors import ConfigFileError
 from sitl.fastsim.world import Circle
 from sitl.flight.params import ParamError
 from sitl.mavsim.harness import Sitl, SitlConfig
@@ -93,7 +94,10 @@ def run(args: argparse.Namespace) -> int:
         return 2
     try:
         lw20 = lw20_sensor(load_config(args.layout), args.lw20_sensor) if args.lw20_pty else None
-    except (ConfigError, LayoutSensorError, OSError) as exc:
+    except ConfigFileError as exc:  # its message starts with the path
+        print(f"sitl autopilot: --layout {exc}", file=sys.stderr)
+        return 2
+    except (ConfigError, LayoutSensorError) as exc:
         print(f"sitl autopilot: --layout {args.layout}: {exc}", file=sys.stderr)
         return 2
     try:

@@ -2,7 +2,7 @@
 
 Registered on the ``sitl`` parser by ``register``; each handler prints a table (or one
 JSON object with ``--json``) and writes its figures under ``--out``. Bad input exits
-with code 2 and a one-line message (``sitl.fastsim.cli.guarded``).
+with code 2 and a one-line message (``companion.cli.args``).
 """
 
 from __future__ import annotations
@@ -10,7 +10,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from sitl.fastsim.cli import emit, guarded, positive_int
+from companion.cli.args import non_negative_int, positive_float, positive_int
+from sitl.fastsim.cli import emit
 from sitl.studies.e1_yaw_rate import SPEEDS_MPS, run_e1
 from sitl.studies.e2_conversion import run_e2
 from sitl.studies.e3_range import RANGES_M, run_e3
@@ -20,10 +21,14 @@ from sitl.studies.landscape import run_landscape
 
 
 def _floats(text: str) -> tuple[float, ...]:
+    """argparse type: one or more comma-separated numbers (each range-checked by the config)."""
     try:
-        return tuple(float(v) for v in text.split(",") if v.strip())
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {text!r}") from exc
+        values = tuple(float(v) for v in text.split(",") if v.strip())
+    except ValueError:
+        values = ()
+    if not values:
+        raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {text!r}")
+    return values
 
 
 def cmd_study(args: argparse.Namespace) -> int:
@@ -52,26 +57,28 @@ def cmd_landscape(args: argparse.Namespace) -> int:
 def register(sub: argparse._SubParsersAction) -> None:
     """Add ``study`` and ``landscape`` to the ``sitl`` parser's subcommands."""
     p = sub.add_parser("study", help="run one of the study's experiments E1-E4")
-    p.add_argument("name", choices=("e1", "e2", "e3", "e4"))
-    p.add_argument("--json", action="store_true")
-    p.add_argument("--out", default="out/study", help="figure folder (default out/study)")
+    p.add_argument("name", choices=("e1", "e2", "e3", "e4"), help="which experiment")
+    p.add_argument("--json", action="store_true", help="print the result as one JSON object")
+    p.add_argument("--out", default="out/study", help="figure folder")
     p.add_argument("--speeds", type=_floats, help="e1: speeds in m/s (default 8,...,15)")
-    p.add_argument("--tol", type=float, default=1.0, help="e1: ω bisection tolerance, °/s")
+    p.add_argument("--tol", type=positive_float, default=1.0,
+                   help="e1: ω bisection tolerance, °/s")
     p.add_argument("--runs", type=positive_int, default=100, help="e2: Monte-Carlo runs")
     p.add_argument("--scans", type=positive_int, default=250, help="e2: scans per run")
-    p.add_argument("--ranges", type=_floats, help="e3: sensor ranges in m")
-    p.add_argument("--fovs", type=_floats, help="e4: FOVs in degrees (0 = fixed laser)")
-    p.set_defaults(func=guarded(cmd_study))
+    p.add_argument("--ranges", type=_floats, help="e3: sensor ranges in m (default "
+                   + ",".join(f"{r:g}" for r in RANGES_M) + ")")
+    p.add_argument("--fovs", type=_floats, help="e4: FOVs in degrees, 0 = fixed laser "
+                   "(default " + ",".join(f"{f:g}" for f in FOVS_DEG) + ")")
+    p.set_defaults(func=cmd_study)
 
     p = sub.add_parser("landscape", help="metric f(β) of a symmetric set over β = 0...70°")
-    p.add_argument("--set", default="a", choices=("a", "b", "c", "d"))
+    p.add_argument("--set", default="a", choices=("a", "b", "c", "d"), help="study set")
     p.add_argument("--layout", type=Path, help="override the set's layout file")
     p.add_argument("--layouts", type=Path, default=Path("examples/layouts"),
-                   help="folder holding set_<x>.yaml (default examples/layouts, from the "
-                        "working directory)")
-    p.add_argument("--n", type=positive_int, default=50)
-    p.add_argument("--seed", type=int, default=1)
-    p.add_argument("--step", type=float, default=2.0, help="β grid step in degrees")
-    p.add_argument("--json", action="store_true")
-    p.add_argument("--out", default="out/landscape")
-    p.set_defaults(func=guarded(cmd_landscape))
+                   help="folder holding set_<x>.yaml, from the working directory")
+    p.add_argument("--n", type=positive_int, default=50, help="number of scenarios")
+    p.add_argument("--seed", type=non_negative_int, default=1, help="scenario and noise seed")
+    p.add_argument("--step", type=positive_float, default=2.0, help="β grid step in degrees")
+    p.add_argument("--json", action="store_true", help="print the result as one JSON object")
+    p.add_argument("--out", default="out/landscape", help="figure folder")
+    p.set_defaults(func=cmd_landscape)

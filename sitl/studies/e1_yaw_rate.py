@@ -33,6 +33,7 @@ LOW_DPS = 5.0
 HIGH_DPS = 360.0
 DT = 0.05
 RANGE_M = 120.0
+MAX_HALVINGS = 52  # (HIGH - LOW) / 2**52 is below one ulp at HIGH: no finer bisection exists
 RADAR = {"id": "radar", "kind": "radar", "range_m": RANGE_M, "fov_deg": 50.0, "accuracy_m": 0.22}
 
 
@@ -58,7 +59,9 @@ def run_e1(out: Path, speeds: tuple[float, ...] = SPEEDS_MPS, tol_dps: float = 1
             rows.append({"speed_mps": v, "min_yaw_rate_dps": math.nan, "roll_deg": math.nan})
             continue
         lo, hi = LOW_DPS, HIGH_DPS
-        while hi - lo > tol_dps:
+        for _ in range(MAX_HALVINGS):  # a tolerance ≤ 0 or below an ulp is never reached
+            if hi - lo <= tol_dps:
+                break
             mid = 0.5 * (lo + hi)
             ok, probe = _probe(v, mid, seed, repeats)
             if ok:
