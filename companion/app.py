@@ -30,8 +30,8 @@ import asyncio
 import contextlib
 import json
 import logging
+import os
 import signal
-import sys
 from collections.abc import Hashable
 from typing import Any
 
@@ -48,7 +48,7 @@ from companion.config import (
 from companion.core import CompanionCore, check_supported
 from companion.drivers.base import BACKENDS, SensorDriver, lookup, snapshot
 from companion.errors import DriverConfigError
-from companion.link.transport import MavlinkLink
+from companion.link.transport import MavlinkLink, parse_endpoint
 from companion.sensor_inbox import UnknownSensorError
 
 log = logging.getLogger("companion")
@@ -210,24 +210,36 @@ class CompanionApp:
                 **link}
 
 
+def missing_serial_ports(cfg: Config) -> list[tuple[str, str]]:
+    """(key, device) of each configured serial device that does not exist (yet): the
+    sensors' ports, an slcan adapter's, the autopilot's (``mavlink.endpoint``)."""
+    ports = [(f"sensors[{i}].transport.port", tr.port) if isinstance(tr, SerialTransport)
+             else (f"sensors[{i}].transport.channel", tr.channel)
+             for i, s in enumerate(cfg.sensors) if (tr := s.transport) is not None
+             and (isinstance(tr, SerialTransport) or tr.interface == "slcan")]
+    endpoint = parse_endpoint(cfg.mavlink.endpoint)
+    if endpoint.kind == "serial":
+        ports.append(("mavlink.endpoint", endpoint.address))
+    return [(key, dev) for key, dev in ports if not os.path.exists(dev)]
+
+
 def _run(args: argparse.Namespace) -> int:
+    """``companion run``: a bad config raises ``ConfigError`` (one line, ``companion.cli``)."""
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(message)s")
-    try:
-        cfg = load_config(args.config)
-        check_supported(cfg)
-        build_drivers(cfg)  # transport errors fail here, before anything is opened
+    cfg = load_config(args.config)
+    check_supported(cfg)
+    build_drivers(cfg)  # transport errors fail here, before anything is opened
+    for key, dev in missing_serial_ports(cfg):  # the driver or link keeps trying to open it
+        log.warning("serial port %s (%s) does not exist yet; retrying", dev, key)
 
-        async def main() -> None:
-            app = CompanionApp(cfg)
-            loop = asyncio.get_running_loop()
-            for sig in (signal.SIGINT, signal.SIGTERM):
-                loop.add_signal_handler(sig, app.stop)
-            await app.run()
+    async def main() -> None:
+        app = CompanionApp(cfg)
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.add_signal_handler(sig, app.stop)
+        await app.run()
 
-        asyncio.run(main())
-    except ConfigError as exc:
-        print(f"companion run: {exc}", file=sys.stderr, flush=True)
-        return 2
+    asyncio.run(main())
     return 0
 
 

@@ -26,6 +26,7 @@ import sys
 import time
 from collections.abc import Callable
 
+from companion.cli.args import non_negative_float, non_negative_int, positive_float, positive_int
 from companion.config import CanTransport, SensorConfig
 from companion.drivers.can_link import CanTransportError, parse_can_spec
 from companion.drivers.capture import CaptureWriter
@@ -49,14 +50,18 @@ def register(subparsers: argparse._SubParsersAction) -> argparse._SubParsersActi
 def _register_lw20(devices: argparse._SubParsersAction) -> None:
     p = devices.add_parser("lw20", help="LightWare LW20/C laser over serial")
     p.add_argument("--port", required=True, help="serial device, e.g. /dev/ttyUSB0")
-    p.add_argument("--baud", type=int, default=115200)
-    p.add_argument("--protocol", choices=("mmi", "lwnx"), default="mmi")
+    p.add_argument("--baud", type=positive_int, default=115200, help="serial baud rate")
+    p.add_argument("--protocol", choices=("mmi", "lwnx"), default="mmi",
+                   help="MMI text commands or the binary LWNX protocol")
     p.add_argument("--mode", choices=("legacy", "poll", "stream", "scan"), default="stream",
                    help="MMI only: d polling, ?LDF polling, $ streaming, servo scan")
-    p.add_argument("--rate-hz", type=float, default=48.0, help="measurement rate to set")
-    p.add_argument("--max-range-m", type=float, default=100.0)
-    p.add_argument("--seconds", type=float, default=10.0, help="how long to listen")
-    p.add_argument("--print-hz", type=float, default=5.0, help="readings printed per second")
+    p.add_argument("--rate-hz", type=positive_float, default=48.0,
+                   help="measurement rate to set")
+    p.add_argument("--max-range-m", type=positive_float, default=100.0,
+                   help="readings beyond this are no return")
+    p.add_argument("--seconds", type=non_negative_float, default=10.0, help="how long to listen")
+    p.add_argument("--print-hz", type=positive_float, default=5.0,
+                   help="readings printed per second")
     p.add_argument("--capture", help="record raw traffic to this JSON-lines file")
     p.add_argument("--json", action="store_true", help="print the final health as JSON")
     p.set_defaults(func=run_lw20)
@@ -125,24 +130,28 @@ def run_lw20(args: argparse.Namespace) -> int:
 
 def _register_radar(devices: argparse._SubParsersAction) -> None:
     p = devices.add_parser("radar", help="µSharp Patch hub or Ainstein T-79 on CAN")
-    p.add_argument("--kind", choices=("usharp", "t79"), required=True)
+    p.add_argument("--kind", choices=("usharp", "t79"), required=True,
+                   help="µSharp Patch hub or Ainstein T-79")
     p.add_argument("--can", required=True, metavar="INTERFACE:CHANNEL",
                    help="socketcan:can0, slcan:/dev/ttyACM0, virtual:NAME")
-    p.add_argument("--bitrate", type=int, default=500000,
+    p.add_argument("--bitrate", type=positive_int, default=500000,
                    help="slcan adapter bitrate (SocketCAN: set it with ip link)")
-    p.add_argument("--seconds", type=float, default=10.0, help="how long to listen")
-    p.add_argument("--radar-id", type=int, action="append",
+    p.add_argument("--seconds", type=non_negative_float, default=10.0, help="how long to listen")
+    p.add_argument("--radar-id", type=non_negative_int, action="append",
                    help="T-79 CAN id offset 0..9 / µSharp sector 0..7 (repeat; default 0)")
-    p.add_argument("--rate-hz", type=float, default=20.0, help="µSharp REQ_DATA poll rate")
-    p.add_argument("--led-wait", type=float, default=1.5,
+    p.add_argument("--rate-hz", type=positive_float, default=20.0,
+                   help="µSharp REQ_DATA poll rate")
+    p.add_argument("--led-wait", type=non_negative_float, default=1.5,
                    help="µSharp: seconds to wait for the hub's LED self-test")
     p.add_argument("--azimuth-sign", type=int, choices=(-1, 1), default=-1,
-                   help="T-79: sign applied to the wire azimuth ([inferred] -1)")
+                   help="T-79: sign applied to the wire azimuth ([inferred])")
     p.add_argument("--stream", choices=("raw", "tracked"), default="raw",
                    help="T-79 target stream to request")
-    p.add_argument("--max-range-m", type=float, default=120.0)
-    p.add_argument("--print-hz", type=float, default=5.0)
-    p.add_argument("--slcan-settle", type=float, default=2.0,
+    p.add_argument("--max-range-m", type=positive_float, default=120.0,
+                   help="the sensor range the scans are built with")
+    p.add_argument("--print-hz", type=positive_float, default=5.0,
+                   help="scans printed per second")
+    p.add_argument("--slcan-settle", type=non_negative_float, default=2.0,
                    help="slcan: seconds to wait after opening the serial port")
     p.add_argument("--capture", help="record raw frames to this JSON-lines file")
     p.add_argument("--json", action="store_true", help="print the final health as JSON")

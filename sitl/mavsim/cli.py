@@ -16,6 +16,7 @@ import signal
 import sys
 from pathlib import Path
 
+from companion.cli.args import positive_float
 from companion.config import ConfigError, load_config
 from companion.errors import ConfigFileError
 from sitl.fastsim.world import Circle
@@ -65,7 +66,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    metavar="N,E,R[,VN,VE]", help="circular obstacle (repeatable)")
     p.add_argument("--truth-log", type=Path, default=Path("out/sitl/truth.jsonl"),
                    help="JSON-lines truth log of vehicle and obstacles")
-    p.add_argument("--duration", type=float, default=float("inf"),
+    p.add_argument("--duration", type=positive_float, default=float("inf"),
                    help="stop after this many simulated seconds")
     p.add_argument("--lw20-pty", type=Path, metavar="PATH",
                    help="serve the layout's LW20/C on a pty, symlinked at PATH")
