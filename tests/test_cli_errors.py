@@ -20,8 +20,9 @@ import pytest
 
 from companion import app
 from companion import cli as companion_cli
-from companion.cli.args import DefaultsFormatter, positive_float
+from companion.cli.args import DefaultsFormatter, Parser, dispatch, positive_float
 from companion.config import parse_config
+from companion.errors import LinkError
 from sitl import cli as sitl_cli
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -235,3 +236,29 @@ def test_e1_bisection_ends_whatever_the_tolerance(tmp_path, monkeypatch):
         row = e1.run_e1(tmp_path, speeds=(10.0,), tol_dps=tol)["rows"][0]
         assert len(probes) == 1 + e1.MAX_HALVINGS
         assert row["min_yaw_rate_dps"] == 100.0
+
+
+@pytest.mark.parametrize(("raised", "code", "says"), [
+    (FileExistsError(17, "File exists", "out/fly"), 2, "demo go: error: out/fly: File exists"),
+    (LinkError("transport\n  failed"), 2, "demo go: error: transport failed"),
+    (KeyboardInterrupt(), 130, "demo go: interrupted"),
+])
+def test_the_one_guard_turns_what_a_user_can_cause_into_one_line(capsys, raised, code, says):
+    parser = Parser(prog="demo")
+    commands = parser.add_subparsers(dest="command", required=True)
+
+    def go(args: argparse.Namespace) -> int:
+        raise raised
+
+    commands.add_parser("go").set_defaults(func=go)
+    assert dispatch(parser, ["go"]) == code
+    assert capsys.readouterr().err == says + "\n"
+
+
+def test_the_guard_lets_a_bug_show_its_traceback():
+    """A ``ValueError`` from deep inside is a bug, not something the user typed."""
+    parser = Parser(prog="demo")
+    commands = parser.add_subparsers(dest="command", required=True)
+    commands.add_parser("go").set_defaults(func=lambda args: int("x"))
+    with pytest.raises(ValueError):
+        dispatch(parser, ["go"])
