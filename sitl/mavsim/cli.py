@@ -19,7 +19,9 @@ import signal
 import sys
 from pathlib import Path
 
+from companion.cli.args import positive_float
 from companion.config import ConfigError, load_config
+from companion.errors import ConfigFileError
 from companion.link.signing import load_key
 from sitl.fastsim.world import Circle
 from sitl.flight.params import ParamError
@@ -68,7 +70,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    metavar="N,E,R[,VN,VE]", help="circular obstacle (repeatable)")
     p.add_argument("--truth-log", type=Path, default=Path("out/sitl/truth.jsonl"),
                    help="JSON-lines truth log of vehicle and obstacles")
-    p.add_argument("--duration", type=float, default=float("inf"),
+    p.add_argument("--duration", type=positive_float, default=float("inf"),
                    help="stop after this many simulated seconds")
     p.add_argument("--lw20-pty", type=Path, metavar="PATH",
                    help="serve the layout's LW20/C on a pty, symlinked at PATH")
@@ -99,7 +101,10 @@ def run(args: argparse.Namespace) -> int:
         return 2
     try:
         lw20 = lw20_sensor(load_config(args.layout), args.lw20_sensor) if args.lw20_pty else None
-    except (ConfigError, LayoutSensorError, OSError) as exc:
+    except ConfigFileError as exc:  # its message starts with the path
+        print(f"sitl autopilot: --layout {exc}", file=sys.stderr)
+        return 2
+    except (ConfigError, LayoutSensorError) as exc:
         print(f"sitl autopilot: --layout {args.layout}: {exc}", file=sys.stderr)
         return 2
     try:
