@@ -147,7 +147,7 @@ def test_the_cli_refuses_a_bad_key_file_in_one_line(tmp_path: Path, capsys, cont
     path = tmp_path / "vehicle.key"
     if content is not None:
         path.write_bytes(content)
-    assert sitl_main(["autopilot", "--signing-key", str(path), "--duration", "0",
+    assert sitl_main(["autopilot", "--signing-key", str(path), "--duration", "0.01",
                       "--truth-log", str(tmp_path / "truth.jsonl")]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and err.startswith("sitl autopilot: --signing-key")
