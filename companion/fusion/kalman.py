@@ -69,7 +69,7 @@ def from_planes(X: np.ndarray, P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.moveaxis(X, 0, n), np.moveaxis(P, (0, 1), (n, n + 1))
 
 
-def _combine(coeffs: np.ndarray, planes) -> np.ndarray:
+def _combine(coeffs: list[float], planes) -> np.ndarray:
     """Σ_l coeffs[l] planes(l); zero coefficients skipped, unit ones not multiplied.
 
     ``planes`` is a callable l -> plane, so planes whose coefficient is zero are never built.
@@ -94,19 +94,20 @@ def predict_planes(X: np.ndarray, P: np.ndarray, F: np.ndarray,
     """
     Xo = np.empty(X.shape)
     Po = np.empty(P.shape)
+    f, q = F.tolist(), Q.tolist()  # Python floats: same products, no numpy scalar overhead
     for i in range(4):
-        Xo[i] = _combine(F[i], lambda l_: X[l_])
+        Xo[i] = _combine(f[i], lambda l_: X[l_])
     fp: dict[tuple[int, int], np.ndarray] = {}
 
     def fp_at(i, n):  # (F P)[i, n]
         if (i, n) not in fp:
-            fp[i, n] = _combine(F[i], lambda l_: P[min(l_, n), max(l_, n)])
+            fp[i, n] = _combine(f[i], lambda l_: P[min(l_, n), max(l_, n)])
         return fp[i, n]
 
     for i, j in UPPER:
-        v = _combine(F[j], lambda n, i=i: fp_at(i, n))
-        if Q[i, j] != 0.0:
-            np.add(v, Q[i, j], out=Po[i, j])
+        v = _combine(f[j], lambda n, i=i: fp_at(i, n))
+        if q[i][j] != 0.0:
+            np.add(v, q[i][j], out=Po[i, j])
         else:
             Po[i, j] = v
         if j != i:
@@ -147,8 +148,10 @@ def joseph_planes(X: np.ndarray, P: np.ndarray, m: Measurement,
     zero, which returns X and P there exactly (x + 0 = x) at the cost of 4 selects instead
     of selecting all 20 output planes; z and R there only need to be finite.
     """
+    Pu = [[P[min(i, j), max(i, j)] for j in range(4)] for i in range(4)]  # 16 views, once
+
     def p(i, j):
-        return P[min(i, j), max(i, j)]
+        return Pu[i][j]
 
     y0 = m.z0 - X[0]
     y1 = m.z1 - X[2]

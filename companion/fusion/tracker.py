@@ -31,7 +31,8 @@ a batch identical to lane k run alone.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
+from functools import lru_cache
 from typing import NamedTuple
 
 import numpy as np
@@ -166,16 +167,17 @@ class TrackPlanes:
                    mem_var=_sensor_major(state.mem_var), mem_t=_sensor_major(state.mem_t),
                    mem_w=_sensor_major(state.mem_w))
 
-    def state(self, prev: TrackerState, t: float, min_diameter_m: float) -> TrackerState:
-        """The ``TrackerState`` at time ``t``; free slots get the default diameter."""
+    def state(self, t: float, min_diameter_m: float) -> TrackerState:
+        """The ``TrackerState`` at time ``t`` (every field is new, so it is built directly,
+        not ``replace``d); free slots get the default diameter."""
         x, P = kalman.from_planes(self.X, self.P)
         tracks = TrackBatch(x=x, P=P, active=self.active, confirmed=self.confirmed,
                             diameter=np.where(self.active, self.diameter, min_diameter_m),
                             track_id=self.track_id, last_update=self.last_update)
-        return replace(prev, tracks=tracks, t=t, hits=self.hits, looks=self.looks,
-                       diameter_known=self.known & self.active, next_id=self.next_id,
-                       mem_z=_lane_major(self.mem_z), mem_var=_lane_major(self.mem_var),
-                       mem_t=_lane_major(self.mem_t), mem_w=_lane_major(self.mem_w))
+        return TrackerState(tracks=tracks, t=t, hits=self.hits, looks=self.looks,
+                            diameter_known=self.known & self.active, next_id=self.next_id,
+                            mem_z=_lane_major(self.mem_z), mem_var=_lane_major(self.mem_var),
+                            mem_t=_lane_major(self.mem_t), mem_w=_lane_major(self.mem_w))
 
 
 class Detections(NamedTuple):
@@ -214,9 +216,18 @@ def predict(X: np.ndarray, P: np.ndarray, dt: float, sigma_accel_mps2: float,
     """Predictor: the planes of every slot ``dt`` seconds on (constant velocity, Q of
     ``kalman.process_noise``); ``dt = 0`` returns them as they are."""
     if dt > 0.0:
-        return kalman.predict_planes(X, P, kalman.cv_transition(dt),
-                                     kalman.process_noise(dt, sigma_accel_mps2, process_noise))
+        return kalman.predict_planes(X, P, *_motion(dt, sigma_accel_mps2, process_noise))
     return X, P
+
+
+@lru_cache(maxsize=64)
+def _motion(dt: float, sigma_accel_mps2: float, process_noise: str
+            ) -> tuple[np.ndarray, np.ndarray]:
+    """(F, Q) for one step of ``dt``, made once per step length (steps repeat it), read-only."""
+    F = kalman.cv_transition(dt)
+    Q = kalman.process_noise(dt, sigma_accel_mps2, process_noise)
+    F.flags.writeable = Q.flags.writeable = False
+    return F, Q
 
 
 class Gated(NamedTuple):
@@ -581,6 +592,12 @@ def initiate(tp: TrackPlanes, cand: np.ndarray, dets: Detections, ego: EgoBatch,
     tp.next_id = next_id
 
 
+@lru_cache(maxsize=16)
+def _stage_configs(f: FusionConfig) -> tuple[UpdaterConfig, MaintainerConfig, InitiatorConfig]:
+    """The stages' configuration values, worked out once per (frozen) fusion section."""
+    return UpdaterConfig.of(f), MaintainerConfig.of(f), InitiatorConfig.of(f)
+
+
 def tracker_step(state: TrackerState, det: DetectionBatch, ego: EgoBatch, t: float,
                  cfg: Config) -> TrackerState:
     """Advance the tracker to time ``t`` (s) with this step's detections: the stages in turn.
@@ -605,8 +622,9 @@ def tracker_step(state: TrackerState, det: DetectionBatch, ego: EgoBatch, t: flo
     dets = detection_planes(det)
     gated = gate(tp.X, tp.P, tp.active, dets, f.gate_chi2)
     assoc = Association.of(associate(gated, dets.sensor, state.n_sensors, K))
-    update(tp, assoc, dets, ego, t, UpdaterConfig.of(f))
+    upd, mnt, ini = _stage_configs(f)
+    update(tp, assoc, dets, ego, t, upd)
     looked = np.ones(B, bool) if det.looked is None else np.asarray(det.looked, bool)
-    maintain(tp, assoc.updated, looked, t, MaintainerConfig.of(f))
-    initiate(tp, unexplained(dets, assoc, gated), dets, ego, t, InitiatorConfig.of(f))
-    return tp.state(state, t, f.min_diameter_m)
+    maintain(tp, assoc.updated, looked, t, mnt)
+    initiate(tp, unexplained(dets, assoc, gated), dets, ego, t, ini)
+    return tp.state(t, f.min_diameter_m)
