@@ -60,13 +60,14 @@ def as_planes(x: np.ndarray, P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
     For plane-major storage (what every function here returns) the planes are contiguous.
     """
-    return np.moveaxis(x, -1, 0), np.moveaxis(P, (-2, -1), (0, 1))
+    n = x.ndim - 1  # transpose with the axes moveaxis would pick: the same views, cheaper
+    return x.transpose(n, *range(n)), P.transpose(n, n + 1, *range(n))
 
 
 def from_planes(X: np.ndarray, P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The documented (..., 4) / (..., 4, 4) views of plane stacks X (4, ...), P (4, 4, ...)."""
     n = X.ndim - 1
-    return np.moveaxis(X, 0, n), np.moveaxis(P, (0, 1), (n, n + 1))
+    return X.transpose(*range(1, n + 1), 0), P.transpose(*range(2, n + 2), 0, 1)
 
 
 def _combine(coeffs: list[float], planes) -> np.ndarray:
@@ -81,6 +82,12 @@ def _combine(coeffs: list[float], planes) -> np.ndarray:
         term = planes(l_) if f == 1.0 else f * planes(l_)
         acc = term if acc is None else acc + term
     return np.zeros_like(planes(0)) if acc is None else acc
+
+
+def _upper_views(P: np.ndarray) -> list[list[np.ndarray]]:
+    """[i][j] -> the plane P[min(i, j), max(i, j)]: a covariance read from its upper triangle,
+    the 16 views made once instead of at every use."""
+    return [[P[min(i, j), max(i, j)] for j in range(4)] for i in range(4)]
 
 
 def predict_planes(X: np.ndarray, P: np.ndarray, F: np.ndarray,
@@ -98,10 +105,11 @@ def predict_planes(X: np.ndarray, P: np.ndarray, F: np.ndarray,
     for i in range(4):
         Xo[i] = _combine(f[i], lambda l_: X[l_])
     fp: dict[tuple[int, int], np.ndarray] = {}
+    Pu = _upper_views(P)
 
     def fp_at(i, n):  # (F P)[i, n]
         if (i, n) not in fp:
-            fp[i, n] = _combine(f[i], lambda l_: P[min(l_, n), max(l_, n)])
+            fp[i, n] = _combine(f[i], lambda l_: Pu[l_][n])
         return fp[i, n]
 
     for i, j in UPPER:
@@ -148,11 +156,7 @@ def joseph_planes(X: np.ndarray, P: np.ndarray, m: Measurement,
     zero, which returns X and P there exactly (x + 0 = x) at the cost of 4 selects instead
     of selecting all 20 output planes; z and R there only need to be finite.
     """
-    Pu = [[P[min(i, j), max(i, j)] for j in range(4)] for i in range(4)]  # 16 views, once
-
-    def p(i, j):
-        return Pu[i][j]
-
+    p = _upper_views(P)
     y0 = m.z0 - X[0]
     y1 = m.z1 - X[2]
     s00 = P[0, 0] + m.r00
@@ -164,8 +168,8 @@ def joseph_planes(X: np.ndarray, P: np.ndarray, m: Measurement,
     if mask is not None:
         i00, i01, i10, i11 = (np.where(mask, v, 0.0) for v in (i00, i01, i10, i11))
     # K = P Hᵀ S⁻¹: two gain columns, each a list of 4 planes.
-    k0 = [p(i, 0) * i00 + p(i, 2) * i10 for i in range(4)]
-    k1 = [p(i, 0) * i01 + p(i, 2) * i11 for i in range(4)]
+    k0 = [p[i][0] * i00 + p[i][2] * i10 for i in range(4)]
+    k1 = [p[i][0] * i01 + p[i][2] * i11 for i in range(4)]
     Xo = np.empty(np.broadcast_shapes(X.shape, (4, *np.shape(y0))))
     Po = np.empty((4, *Xo.shape))
     for i in range(4):
@@ -173,10 +177,10 @@ def joseph_planes(X: np.ndarray, P: np.ndarray, m: Measurement,
     # Joseph: P = A P Aᵀ + K R Kᵀ with A = I − K H, expanded with C = P Hᵀ:
     # P = P − K Cᵀ − C Kᵀ + K S Kᵀ = P − K Cᵀ + a Kᵀ with a = K S − C (4x2). a vanishes
     # for the optimal gain in exact arithmetic; keeping it is what makes this Joseph.
-    a0 = [k0[i] * s00 + k1[i] * s10 - p(i, 0) for i in range(4)]
-    a1 = [k0[i] * s01 + k1[i] * s11 - p(i, 2) for i in range(4)]
+    a0 = [k0[i] * s00 + k1[i] * s10 - p[i][0] for i in range(4)]
+    a1 = [k0[i] * s01 + k1[i] * s11 - p[i][2] for i in range(4)]
     for i, j in UPPER:
-        Po[i, j] = (p(i, j) - k0[i] * p(0, j) - k1[i] * p(2, j)
+        Po[i, j] = (p[i][j] - k0[i] * p[0][j] - k1[i] * p[2][j]
                     + a0[i] * k0[j] + a1[i] * k1[j])
         if j != i:
             Po[j, i] = Po[i, j]
