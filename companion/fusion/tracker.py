@@ -31,6 +31,7 @@ a batch identical to lane k run alone.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from functools import lru_cache
 from typing import NamedTuple
@@ -415,7 +416,7 @@ class UpdaterConfig(NamedTuple):
 
 
 def _smoothed_weights(tp: TrackPlanes, assoc: Association, z_rel: np.ndarray,
-                      var_e: np.ndarray, vel: np.ndarray, t: float,
+                      var_e: np.ndarray, ego: EgoBatch, t: float,
                       c: UpdaterConfig) -> np.ndarray:
     """A copy of ``tp.mem_w`` with each entry's smoothed differential weight updated from the
     sensor's memory (entries the sensor has not seen before keep theirs: NaN)."""
@@ -426,11 +427,14 @@ def _smoothed_weights(tp: TrackPlanes, assoc: Association, z_rel: np.ndarray,
         dt_e = t - tp.mem_t.ravel().take(e)
         j = np.flatnonzero(dt_e > 0.0)  # entries this sensor has seen before
     je, jbk, jb = e[j], e_bk[j], e_b[j]
+    hx, hy = ego.heading_unit
+    speed = ego.speed.take(jb)  # ego.vel at jb, without building the (B, 2) stack
     old_z = tp.mem_z.reshape(2, S * tp.mem_w[0].size)
     w = differential_weight_planes(z_rel[0, j] - old_z[0].take(je),
                                    z_rel[1, j] - old_z[1].take(je),
-                                   tp.X[1].ravel().take(jbk) - vel[jb, 0],
-                                   tp.X[3].ravel().take(jbk) - vel[jb, 1], dt_e[j], var_e[j],
+                                   tp.X[1].ravel().take(jbk) - speed * hx.take(jb),
+                                   tp.X[3].ravel().take(jbk) - speed * hy.take(jb), dt_e[j],
+                                   var_e[j],
                                    tp.mem_var.ravel().take(je), c.reference_sigma_mps)
     flat_w = mem_w.reshape(-1)
     flat_w[je] = smooth_weight(flat_w[je], w, c.weight_smoothing)
@@ -452,11 +456,13 @@ def update(tp: TrackPlanes, assoc: Association, dets: Detections, ego: EgoBatch,
     meas = np.empty((len(FILLER), e.size))
     for p, out in zip(dets.planes, meas, strict=True):
         p.ravel().take(assoc.src, out=out)
-    z_rel = np.stack([meas[0] - ego.pos[e_b, 0], meas[1] - ego.pos[e_b, 1]])
+    z_rel = np.empty((2, e.size))
+    np.subtract(meas[0], ego.pos[e_b, 0], out=z_rel[0])
+    np.subtract(meas[1], ego.pos[e_b, 1], out=z_rel[1])
     var_e = 0.5 * (meas[2] + meas[5])
     X, P, diam, known = tp.X, tp.P, tp.diameter, tp.known
     if c.fusion_mode == "weighted":
-        mem_w = _smoothed_weights(tp, assoc, z_rel, var_e, ego.vel, t, c)
+        mem_w = _smoothed_weights(tp, assoc, z_rel, var_e, ego, t, c)
         fused = _weighted_fusion(dets.planes, assoc, meas, mem_w, c.weight_tau)
         X, P = kalman.update_planes(X, P, fused.measurement, assoc.updated)
         diam, known = filter_diameter(diam, known, fused.diameter, c.diameter_gain)
@@ -614,7 +620,7 @@ def tracker_step(state: TrackerState, det: DetectionBatch, ego: EgoBatch, t: flo
         raise ValueError(f"tracker has {B} lanes, detections {det.valid.shape[0]}, "
                          f"ego {ego.size}")
     t = float(t)
-    dt = t - state.t if np.isfinite(state.t) else 0.0
+    dt = t - state.t if math.isfinite(state.t) else 0.0
     if not dt >= 0.0:
         raise ValueError(f"time went backwards: step at t={t} after t={state.t}")
     tp = TrackPlanes.of(state)
