@@ -160,9 +160,8 @@ def _repel(idx: np.ndarray, enc: Encounter, av: AvoidanceConfig) -> Repelled:
     else:
         fresh = swirl_side(gxl, gyl, dx, dy, av.head_on_side)
     side = np.where(fro != 0.0, fro, fresh)
-    push = repulsive(dx, dy, d, side, gxl, gyl, np.True_, av)
-    return Repelled(lane=lane, side=side, frx=push.fx, fry=push.fy, acting=push.acting,
-                    inner=push.inner, dx=dx, dy=dy, d=d)
+    frx, fry, acting, inner = repulsive(dx, dy, d, side, gxl, gyl, np.True_, av)
+    return Repelled(lane, side, frx, fry, acting, inner, dx, dy, d)
 
 
 def _dense(b: int, k: int, idx: np.ndarray, values: np.ndarray, fill: float | bool) -> np.ndarray:
@@ -179,26 +178,24 @@ def _repulsion(idx: np.ndarray, enc: Encounter, av: AvoidanceConfig) -> Repulsio
     on the batch.
     """
     b, k = enc.frozen.shape
-    r = _repel(idx, enc, av)
-    acting_bk = _dense(b, k, idx, r.acting, False)
+    lane, side, frx, fry, acting, inner, dx, dy, d = _repel(idx, enc, av)
+    acting_bk = _dense(b, k, idx, acting, False)
     engaged = any_k(acting_bk)
-    if np.count_nonzero(r.acting) > np.count_nonzero(engaged):  # some lane has a choice
+    if np.count_nonzero(acting) > np.count_nonzero(engaged):  # some lane has a choice
         slot, _ = most_urgent(acting_bk, enc.threats)
     else:
         slot = first_k(acting_bk)
     any_inner = np.zeros(b, dtype=bool)
     away = np.zeros(b)
-    if r.inner.any():  # "infinite" zone: straight away from the nearest obstacle inside R_c
-        d_in = _dense(b, k, idx, np.where(r.inner, r.d, np.inf), np.inf)
+    if inner.any():  # "infinite" zone: straight away from the nearest obstacle inside R_c
+        d_in = _dense(b, k, idx, np.where(inner, d, np.inf), np.inf)
         near = first_k(d_in == min_k(d_in)[:, None])
         any_inner = any_k(d_in < np.inf)
-        away = np.arctan2(pick(_dense(b, k, idx, r.dy, 0.0), near),
-                          pick(_dense(b, k, idx, r.dx, 0.0), near))
+        away = np.arctan2(pick(_dense(b, k, idx, dy, 0.0), near),
+                          pick(_dense(b, k, idx, dx, 0.0), near))
         slot = np.where(any_inner, near, slot)
-    return Repulsion(frx=np.bincount(r.lane, r.frx, minlength=b),
-                     fry=np.bincount(r.lane, r.fry, minlength=b),
-                     side=_dense(b, k, idx, r.side, 0.0), engaged=engaged, slot=slot,
-                     any_inner=any_inner, away=away)
+    return Repulsion(np.bincount(lane, frx, minlength=b), np.bincount(lane, fry, minlength=b),
+                     _dense(b, k, idx, side, 0.0), engaged, slot, any_inner, away)
 
 
 def guidance_step(state: AvoidState, ego: EgoBatch, tracks: TrackBatch, path: PathBatch,
