@@ -31,7 +31,9 @@ a batch identical to lane k run alone.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+import math
+from dataclasses import dataclass
+from functools import lru_cache
 from typing import NamedTuple
 
 import numpy as np
@@ -166,16 +168,17 @@ class TrackPlanes:
                    mem_var=_sensor_major(state.mem_var), mem_t=_sensor_major(state.mem_t),
                    mem_w=_sensor_major(state.mem_w))
 
-    def state(self, prev: TrackerState, t: float, min_diameter_m: float) -> TrackerState:
-        """The ``TrackerState`` at time ``t``; free slots get the default diameter."""
+    def state(self, t: float, min_diameter_m: float) -> TrackerState:
+        """The ``TrackerState`` at time ``t`` (every field is new, so it is built directly,
+        not ``replace``d); free slots get the default diameter."""
         x, P = kalman.from_planes(self.X, self.P)
         tracks = TrackBatch(x=x, P=P, active=self.active, confirmed=self.confirmed,
                             diameter=np.where(self.active, self.diameter, min_diameter_m),
                             track_id=self.track_id, last_update=self.last_update)
-        return replace(prev, tracks=tracks, t=t, hits=self.hits, looks=self.looks,
-                       diameter_known=self.known & self.active, next_id=self.next_id,
-                       mem_z=_lane_major(self.mem_z), mem_var=_lane_major(self.mem_var),
-                       mem_t=_lane_major(self.mem_t), mem_w=_lane_major(self.mem_w))
+        return TrackerState(tracks=tracks, t=t, hits=self.hits, looks=self.looks,
+                            diameter_known=self.known & self.active, next_id=self.next_id,
+                            mem_z=_lane_major(self.mem_z), mem_var=_lane_major(self.mem_var),
+                            mem_t=_lane_major(self.mem_t), mem_w=_lane_major(self.mem_w))
 
 
 class Detections(NamedTuple):
@@ -214,9 +217,18 @@ def predict(X: np.ndarray, P: np.ndarray, dt: float, sigma_accel_mps2: float,
     """Predictor: the planes of every slot ``dt`` seconds on (constant velocity, Q of
     ``kalman.process_noise``); ``dt = 0`` returns them as they are."""
     if dt > 0.0:
-        return kalman.predict_planes(X, P, kalman.cv_transition(dt),
-                                     kalman.process_noise(dt, sigma_accel_mps2, process_noise))
+        return kalman.predict_planes(X, P, *_motion(dt, sigma_accel_mps2, process_noise))
     return X, P
+
+
+@lru_cache(maxsize=64)
+def _motion(dt: float, sigma_accel_mps2: float, process_noise: str
+            ) -> tuple[np.ndarray, np.ndarray]:
+    """(F, Q) for one step of ``dt``, made once per step length (steps repeat it), read-only."""
+    F = kalman.cv_transition(dt)
+    Q = kalman.process_noise(dt, sigma_accel_mps2, process_noise)
+    F.flags.writeable = Q.flags.writeable = False
+    return F, Q
 
 
 class Gated(NamedTuple):
@@ -404,7 +416,7 @@ class UpdaterConfig(NamedTuple):
 
 
 def _smoothed_weights(tp: TrackPlanes, assoc: Association, z_rel: np.ndarray,
-                      var_e: np.ndarray, vel: np.ndarray, t: float,
+                      var_e: np.ndarray, ego: EgoBatch, t: float,
                       c: UpdaterConfig) -> np.ndarray:
     """A copy of ``tp.mem_w`` with each entry's smoothed differential weight updated from the
     sensor's memory (entries the sensor has not seen before keep theirs: NaN)."""
@@ -415,11 +427,14 @@ def _smoothed_weights(tp: TrackPlanes, assoc: Association, z_rel: np.ndarray,
         dt_e = t - tp.mem_t.ravel().take(e)
         j = np.flatnonzero(dt_e > 0.0)  # entries this sensor has seen before
     je, jbk, jb = e[j], e_bk[j], e_b[j]
+    hx, hy = ego.heading_unit
+    speed = ego.speed.take(jb)  # ego.vel at jb, without building the (B, 2) stack
     old_z = tp.mem_z.reshape(2, S * tp.mem_w[0].size)
     w = differential_weight_planes(z_rel[0, j] - old_z[0].take(je),
                                    z_rel[1, j] - old_z[1].take(je),
-                                   tp.X[1].ravel().take(jbk) - vel[jb, 0],
-                                   tp.X[3].ravel().take(jbk) - vel[jb, 1], dt_e[j], var_e[j],
+                                   tp.X[1].ravel().take(jbk) - speed * hx.take(jb),
+                                   tp.X[3].ravel().take(jbk) - speed * hy.take(jb), dt_e[j],
+                                   var_e[j],
                                    tp.mem_var.ravel().take(je), c.reference_sigma_mps)
     flat_w = mem_w.reshape(-1)
     flat_w[je] = smooth_weight(flat_w[je], w, c.weight_smoothing)
@@ -441,11 +456,13 @@ def update(tp: TrackPlanes, assoc: Association, dets: Detections, ego: EgoBatch,
     meas = np.empty((len(FILLER), e.size))
     for p, out in zip(dets.planes, meas, strict=True):
         p.ravel().take(assoc.src, out=out)
-    z_rel = np.stack([meas[0] - ego.pos[e_b, 0], meas[1] - ego.pos[e_b, 1]])
+    z_rel = np.empty((2, e.size))
+    np.subtract(meas[0], ego.pos[e_b, 0], out=z_rel[0])
+    np.subtract(meas[1], ego.pos[e_b, 1], out=z_rel[1])
     var_e = 0.5 * (meas[2] + meas[5])
     X, P, diam, known = tp.X, tp.P, tp.diameter, tp.known
     if c.fusion_mode == "weighted":
-        mem_w = _smoothed_weights(tp, assoc, z_rel, var_e, ego.vel, t, c)
+        mem_w = _smoothed_weights(tp, assoc, z_rel, var_e, ego, t, c)
         fused = _weighted_fusion(dets.planes, assoc, meas, mem_w, c.weight_tau)
         X, P = kalman.update_planes(X, P, fused.measurement, assoc.updated)
         diam, known = filter_diameter(diam, known, fused.diameter, c.diameter_gain)
@@ -581,6 +598,12 @@ def initiate(tp: TrackPlanes, cand: np.ndarray, dets: Detections, ego: EgoBatch,
     tp.next_id = next_id
 
 
+@lru_cache(maxsize=16)
+def _stage_configs(f: FusionConfig) -> tuple[UpdaterConfig, MaintainerConfig, InitiatorConfig]:
+    """The stages' configuration values, worked out once per (frozen) fusion section."""
+    return UpdaterConfig.of(f), MaintainerConfig.of(f), InitiatorConfig.of(f)
+
+
 def tracker_step(state: TrackerState, det: DetectionBatch, ego: EgoBatch, t: float,
                  cfg: Config) -> TrackerState:
     """Advance the tracker to time ``t`` (s) with this step's detections: the stages in turn.
@@ -597,7 +620,7 @@ def tracker_step(state: TrackerState, det: DetectionBatch, ego: EgoBatch, t: flo
         raise ValueError(f"tracker has {B} lanes, detections {det.valid.shape[0]}, "
                          f"ego {ego.size}")
     t = float(t)
-    dt = t - state.t if np.isfinite(state.t) else 0.0
+    dt = t - state.t if math.isfinite(state.t) else 0.0
     if not dt >= 0.0:
         raise ValueError(f"time went backwards: step at t={t} after t={state.t}")
     tp = TrackPlanes.of(state)
@@ -605,8 +628,9 @@ def tracker_step(state: TrackerState, det: DetectionBatch, ego: EgoBatch, t: flo
     dets = detection_planes(det)
     gated = gate(tp.X, tp.P, tp.active, dets, f.gate_chi2)
     assoc = Association.of(associate(gated, dets.sensor, state.n_sensors, K))
-    update(tp, assoc, dets, ego, t, UpdaterConfig.of(f))
+    upd, mnt, ini = _stage_configs(f)
+    update(tp, assoc, dets, ego, t, upd)
     looked = np.ones(B, bool) if det.looked is None else np.asarray(det.looked, bool)
-    maintain(tp, assoc.updated, looked, t, MaintainerConfig.of(f))
-    initiate(tp, unexplained(dets, assoc, gated), dets, ego, t, InitiatorConfig.of(f))
-    return tp.state(state, t, f.min_diameter_m)
+    maintain(tp, assoc.updated, looked, t, mnt)
+    initiate(tp, unexplained(dets, assoc, gated), dets, ego, t, ini)
+    return tp.state(t, f.min_diameter_m)
