@@ -1,4 +1,4 @@
-"""CPA and the conflict test (math.md (d)): invariants and the conflict decisions."""
+"""CPA and the conflict test (docs/maths.md (d)): invariants and the conflict decisions."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Potential fields (math.md (e), Eq. 7-8): zones, cut-off, swirl side, NaN safety."""
+"""Potential fields (docs/maths.md (e), Eq. 7-8): zones, cut-off, swirl side, NaN safety."""
 
 from __future__ import annotations
 

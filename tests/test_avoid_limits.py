@@ -1,4 +1,4 @@
-"""Yaw-rate limit and coordinated-turn roll (model.md §1, math.md (e) Kinematics)."""
+"""Yaw-rate limit and coordinated-turn roll (docs/model.md §1, docs/maths.md (e) Kinematics)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Polar-to-Cartesian conversions: math.md (b) test vectors, Monte Carlo, SPD property."""
+"""Polar-to-Cartesian conversions: docs/maths.md (b) test vectors, Monte Carlo, SPD property."""
 
 from __future__ import annotations
 
@@ -42,7 +42,7 @@ def test_unbiased_covariance_monte_carlo():
     e = z_u - z_true
     _, R_u = polar_to_cartesian(R_M, ALPHA, SR, SA, "unbiased")
     np.testing.assert_allclose(np.cov(e.T), R_u, rtol=0.01)
-    # Mo's conversion removes the bias of the raw one (math.md: −1e-3 m against −0.060 m).
+    # Mo's conversion removes the bias of the raw one (docs/maths.md: −1e-3 m against −0.060 m).
     assert abs(e[:, 0].mean()) < 0.005
     z_raw, _ = polar_to_cartesian(r_m, a_m, SR, SA, "standard")
     assert (z_raw[:, 0] - z_true[0]).mean() == pytest.approx(-0.060, abs=0.005)

@@ -1,4 +1,4 @@
-"""The CV Kalman filter against filterpy's KalmanFilter (the reference, DESIGN.md)."""
+"""The CV Kalman filter against filterpy's KalmanFilter (the reference, docs/architecture.md)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The weighted-filter rule (our reading of Gageik et al. 2015, math.md (c))."""
+"""The weighted-filter rule (our reading of Gageik et al. 2015, docs/maths.md (c))."""
 
 from __future__ import annotations
 

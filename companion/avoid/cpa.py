@@ -1,4 +1,4 @@
-"""Collision detection at the closest point of approach (math.md (d), Albaker & Rahim 2010).
+"""Collision detection at the closest point of approach (docs/maths.md (d), Albaker & Rahim 2010).
 
 Both bodies are projected at constant velocity. With Δp = p_o − p_u and Δv = v_o − v_u,
 t_cpa = −(Δp·Δv)/‖Δv‖² and d_cpa = ‖Δp + Δv t_cpa‖. t_cpa is *not* clamped (it is
@@ -99,7 +99,7 @@ def track_radius(tracks: TrackBatch) -> np.ndarray:
 
 def threats(ego: EgoBatch, tracks: TrackBatch, av: AvoidanceConfig,
             sensor_range_m: float | np.ndarray) -> ThreatBatch:
-    """The conflict test of math.md (d) for every track, (B, K): what guidance acts on.
+    """The conflict test of docs/maths.md (d) for every track, (B, K): what guidance acts on.
 
     Δp = P_obs − P and Δv = v_obs − v_uav with v_uav = V (cos ψ, sin ψ); only active,
     confirmed tracks can be threats. ``sensor_range_m`` is a float or (B,) (lanes may fly

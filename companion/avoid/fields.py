@@ -1,4 +1,4 @@
-"""Potential fields of Alves (2017) as math.md (e) writes them: Eq. 7 and Eq. 8.
+"""Potential fields of Alves (2017) as docs/maths.md (e) writes them: Eq. 7 and Eq. 8.
 
 All fields are dimensionless direction vectors: ‖f_at‖ ≤ 1 and a repulsive term has
 magnitude ≤ S_m (``swirl_gain`` > 1, so the swirl dominates the attraction inside R_s).
@@ -166,11 +166,11 @@ def repulsive(dx: np.ndarray, dy: np.ndarray, d: np.ndarray, side: np.ndarray,
 
 def scaled_radii(airframe: Airframe, margin_m: float,
                  t_react_s: float = 1.0) -> tuple[float, float, float]:
-    """(R_c, R_s, R_a) margins for a real airframe, after math.md (e) "[PROP] scaling".
+    """(R_c, R_s, R_a) margins for a real airframe, after docs/maths.md (e) "[PROP] scaling".
 
     R_c = margin + b/2 (b the wingspan, margin ≥ 3σ_pos); R_s = max(1.5 R_c, R_c + R_min);
     R_a = max(2 R_s, R_s + R_min + V t_react), R_min = V/ω_max. Never below the paper's
-    2:3:6 proportions. R_a carries one turn radius more than math.md's bound because the
+    2:3:6 proportions. R_a carries one turn radius more than docs/maths.md's bound because the
     swirl ramps up from zero at R_a, so the first part of the turn is not at full rate
     (docs/avoidance.md; checked by the closed-loop test).
     """

@@ -1,7 +1,7 @@
 """The global path: waypoints per lane, waypoint switching, closest point.
 
 The attractive field (fields.py) pulls towards the *current* waypoint P_c and along the
-leg to the next one P_n (math.md (e)). The current waypoint advances when the aircraft
+leg to the next one P_n (docs/maths.md (e)). The current waypoint advances when the aircraft
 comes within R_wp of it, or when it has passed the line through P_c square to the leg it
 is flying (an avoidance manoeuvre can push it wide of the R_wp circle; without the
 second rule it would turn back to hit a waypoint it no longer needs). At most one switch

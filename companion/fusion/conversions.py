@@ -1,4 +1,4 @@
-"""Polar (range, bearing) to Cartesian measurement with its covariance (math.md (b)).
+"""Polar (range, bearing) to Cartesian measurement with its covariance (docs/maths.md (b)).
 
 The radar's CMKF feeds a *linear* Kalman update with a converted position and a covariance
 that changes with every measurement. Which conversion is used is the study's experiment E2,

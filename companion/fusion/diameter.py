@@ -1,4 +1,4 @@
-"""Obstacle diameter time filter (model.md §3, Eq. 1 and Eq. 2; math.md (a) step 4).
+"""Obstacle diameter time filter (docs/model.md §3, Eq. 1 and Eq. 2; docs/maths.md (a) step 4).
 
 Far objects show fewer, sparser LIDAR points, so a single scan under-measures the diameter;
 a first-order filter lets the estimate grow towards the true size as the obstacle nears.

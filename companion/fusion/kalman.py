@@ -1,4 +1,4 @@
-"""Linear constant-velocity Kalman filter in 2-D, state [x, vx, y, vy] (math.md §1).
+"""Linear constant-velocity Kalman filter in 2-D, state [x, vx, y, vy] (docs/maths.md §1).
 
 One filter for both the LIDAR circle centres and the radar's converted measurements
 (CMKF): the measurement is always a world-frame position with its own covariance R, passed
@@ -35,7 +35,7 @@ def process_noise(dt: float, sigma_a: float, model: str = "dwna") -> np.ndarray:
     """Q for white-noise acceleration of std ``sigma_a`` (m/s²), per axis block.
 
     ``dwna``: σ_a²·[[dt⁴/4, dt³/2], [dt³/2, dt²]] (filterpy Q_discrete_white_noise).
-    ``cwna``: q̃·[[dt³/3, dt²/2], [dt²/2, dt]] with q̃ = σ_a²·dt (math.md §1: same tuning).
+    ``cwna``: q̃·[[dt³/3, dt²/2], [dt²/2, dt]] with q̃ = σ_a²·dt (docs/maths.md §1: same tuning).
     """
     var = sigma_a * sigma_a
     if model == "dwna":

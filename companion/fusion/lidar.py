@@ -1,4 +1,4 @@
-"""LIDAR / laser circle obstacle model of Fayad & Cherfaoui 2007 (math.md (a), model.md §3).
+"""LIDAR / laser circle model of Fayad & Cherfaoui 2007 (docs/maths.md (a), docs/model.md §3).
 
 A scan is cut into clusters of consecutive returns with an adaptive breakpoint
 (Borges & Aldon), and each cluster is read as the front half of a circle: the segment between
@@ -37,7 +37,7 @@ def breaks(points: np.ndarray, ranges: np.ndarray, bearings: np.ndarray, valid: 
 
     Split when either is missing (a gap) or the adaptive breakpoint of Borges & Aldon
     (2004) is exceeded: ‖p_{j+1} − p_j‖ > 3σ_r + min(r_j, r_{j+1})·sin Δφ / sin(λ − Δφ).
-    λ is the most grazing surface angle still read as one surface. math.md's Dietmayer
+    λ is the most grazing surface angle still read as one surface. docs/maths.md's Dietmayer
     form C1 = √(2(1 − cos Δφ)) is the λ → 90° limit, which splits every circle near its
     tangent points (docs/fusion.md); λ = 10° keeps a circle whole at any distance.
     """

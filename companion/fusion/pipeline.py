@@ -1,7 +1,7 @@
 """THE fusion step: sensor frames in, tracks out.
 
 The aircraft, the JSBSim SITL and the fast-time simulator all call ``fusion_step``, so the
-code that is optimised is the code that flies (DESIGN.md: one implementation).
+code that is optimised is the code that flies (docs/architecture.md: one implementation).
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Multi-target tracker over a batch of lanes: detections in, tracks out (math.md §1, (c)).
+"""Multi-target tracker over a batch of lanes: detections in, tracks out (docs/maths.md §1, (c)).
 
 ``tracker_step`` composes named stages, as Stone Soup composes a tracker from a predictor,
 an updater, a data associator (with its hypothesiser's gate), a deleter and an initiator.

@@ -1,7 +1,7 @@
-"""The "weighted filter" of Gageik, Benz & Montenegro 2015 (model.md §5), as we read it.
+"""The "weighted filter" of Gageik, Benz & Montenegro 2015 (docs/model.md §5), as we read it.
 
 Gageik et al.'s formulas are not public (only the abstract and the study's summary are,
-math.md (c)). This module is OUR CONCRETE READING, math.md (c) [PROP], documented in
+docs/maths.md (c)). This module is OUR CONCRETE READING, docs/maths.md (c) [PROP], documented in
 docs/fusion.md:
 
 - every main sensor i that sees an associated obstacle gets a *differential norm*
