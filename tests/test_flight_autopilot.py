@@ -8,13 +8,9 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from sitl.flight.aircraft import Aircraft, AircraftState
-from sitl.flight.autopilot import (
-    G,
-    LowLevelAutopilot,
-    bank_limit_for_lateral_accel,
-    wrap_pi,
-)
+from companion.geometry import G, wrap_angle
+from sitl.flight.aircraft import Aircraft, AircraftState, wrap_2pi
+from sitl.flight.autopilot import LowLevelAutopilot, bank_limit_for_lateral_accel
 from sitl.flight.params import ArduPlaneParams
 from sitl.flight.sim import FlightSim
 
@@ -87,10 +83,12 @@ def test_bank_limit_for_lateral_accel_follows_arduplane() -> None:
 
 
 @given(st.floats(-100.0, 100.0))
-def test_wrap_pi_range(a: float) -> None:
-    w = wrap_pi(a)
-    assert -math.pi <= w <= math.pi
+def test_the_sitls_0_to_2pi_range_is_the_one_wrap_shifted(a: float) -> None:
+    w = wrap_2pi(a)
+    assert 0.0 <= w < 2.0 * math.pi
     assert math.cos(w) == pytest.approx(math.cos(a), abs=1e-9)
+    assert w == (wrap_angle(a) if wrap_angle(a) >= 0.0 else wrap_angle(a) + 2.0 * math.pi
+                 ) or w == 0.0
 
 
 # ---- closed-loop flights ------------------------------------------------------------------
@@ -127,7 +125,7 @@ def test_ninety_degree_course_change(sim: FlightSim, v: float) -> None:
     worst_h = 0.0
     for _ in range(30 * 50):
         s = sim.advance(0.02)
-        peak = max(peak, math.degrees(wrap_pi(s.course_rad)))
+        peak = max(peak, math.degrees(wrap_angle(s.course_rad)))
         worst_h = max(worst_h, abs(s.alt_m - 100.0))
     assert peak - 90.0 <= 10.0
     assert math.degrees(s.course_rad) == pytest.approx(90.0, abs=1.0)

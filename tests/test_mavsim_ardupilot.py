@@ -16,8 +16,9 @@ from hypothesis import given
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
+from companion.geometry import G
 from sitl.flight.aircraft import AircraftState
-from sitl.flight.autopilot import G, GuidedHeadingPid, LowLevelAutopilot
+from sitl.flight.autopilot import GuidedHeadingPid, LowLevelAutopilot
 from sitl.flight.params import NAMES, ArduPlaneParams, ParamError
 from sitl.mavsim.harness import SitlConfig
 from sitl.mavsim.missions import MissionItem, deg_e7

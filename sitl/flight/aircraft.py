@@ -22,6 +22,7 @@ from pathlib import Path
 
 import jsbsim
 
+from companion.geometry import wrap_angle
 from companion.link.frames import LocalFrame
 
 FT = 0.3048  # m per ft
@@ -88,11 +89,12 @@ class AircraftState:
 
 
 def wrap_2pi(a: float) -> float:
-    """Angle in [0, 2pi)."""
-    a = math.fmod(a, _TWO_PI)
-    if a < 0.0:
-        a += _TWO_PI
-    return 0.0 if a >= _TWO_PI else a  # a tiny negative rounds up to 2pi
+    """Angle in [0, 2π), as MAVLink headings count: the one wrap, shifted by a turn."""
+    w = wrap_angle(a)
+    if w >= 0.0:
+        return w
+    w += _TWO_PI
+    return 0.0 if w >= _TWO_PI else w  # a tiny negative rounds up to 2π
 
 
 @contextlib.contextmanager

@@ -26,17 +26,12 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from companion.geometry import G, wrap_angle
 from sitl.flight.aircraft import AircraftState, Controls
 from sitl.flight.params import ArduPlaneParams
 
-G = 9.80665  # the SITL's one value of g (standard gravity, as ArduPilot's GRAVITY_MSS)
 _PI = math.pi
 _MIN_ROLL_LIMIT = math.radians(25.0)  # ArduPlane keeps at least this much bank authority
-
-
-def wrap_pi(a: float) -> float:
-    """Angle in [-pi, pi]."""
-    return (a + _PI) % (2.0 * _PI) - _PI
 
 
 def _clip(x: float, lo: float, hi: float) -> float:
@@ -264,7 +259,7 @@ class LowLevelAutopilot:
         """``ModeGuided::update``'s heading branch: the PID's bank, clamped to the limit
         (the limit flag it feeds back is "the output reached the limit")."""
         cur = s.yaw_rad if self._course_is_heading else s.course_rad
-        err = wrap_pi(course - cur)
+        err = wrap_angle(course - cur)
         bank_cd = math.degrees(self._bank_limit) * 100.0
         desired = self._heading_pid.update_error(err, dt, self._heading_limit, self.p)
         self._heading_limit = abs(desired) >= bank_cd
