@@ -83,12 +83,12 @@ def test_bank_limit_for_lateral_accel_follows_arduplane() -> None:
 
 
 @given(st.floats(-100.0, 100.0))
-def test_the_sitls_0_to_2pi_range_is_the_one_wrap_shifted(a: float) -> None:
+def test_the_sitls_0_to_2pi_range_agrees_with_the_one_wrap(a: float) -> None:
     w = wrap_2pi(a)
     assert 0.0 <= w < 2.0 * math.pi
     assert math.cos(w) == pytest.approx(math.cos(a), abs=1e-9)
-    assert w == (wrap_angle(a) if wrap_angle(a) >= 0.0 else wrap_angle(a) + 2.0 * math.pi
-                 ) or w == 0.0
+    assert wrap_angle(w) == pytest.approx(wrap_angle(a), abs=1e-9) or abs(
+        abs(wrap_angle(a)) - math.pi) < 1e-9
 
 
 # ---- closed-loop flights ------------------------------------------------------------------

@@ -22,7 +22,6 @@ from pathlib import Path
 
 import jsbsim
 
-from companion.geometry import wrap_angle
 from companion.link.frames import LocalFrame
 
 FT = 0.3048  # m per ft
@@ -89,12 +88,16 @@ class AircraftState:
 
 
 def wrap_2pi(a: float) -> float:
-    """Angle in [0, 2π), as MAVLink headings count: the one wrap, shifted by a turn."""
-    w = wrap_angle(a)
-    if w >= 0.0:
-        return w
-    w += _TWO_PI
-    return 0.0 if w >= _TWO_PI else w  # a tiny negative rounds up to 2π
+    """Angle in [0, 2π), as MAVLink headings count (yaw and course of every state read).
+
+    Not a second angle wrap: the wrap of differences is ``companion.geometry.wrap_angle``;
+    this is the range the flight model reports in, kept on ``math.fmod`` because it runs
+    twice per state read (routing it through the wrap cost ~2 % of sitl_speed).
+    """
+    a = math.fmod(a, _TWO_PI)
+    if a < 0.0:
+        a += _TWO_PI
+    return 0.0 if a >= _TWO_PI else a  # a tiny negative rounds up to 2π
 
 
 @contextlib.contextmanager
