@@ -56,3 +56,27 @@ def cpa(dp: Sequence[float], dv: Sequence[float]) -> tuple[float, float]:
     tr = truth_tracks([[(float(dp[0]), float(dp[1]), float(dv[0]), float(dv[1]), 0.0)]], k=1)
     thr = threats(ego([[0.0, 0.0]], [0.0], 0.0), tr, AvoidanceConfig(), 120.0)
     return float(thr.t_cpa[0, 0]), float(thr.d_cpa[0, 0])
+
+
+def closest_point(path: PathBatch, pos: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Closest point of each lane's polyline to ``pos`` (B, 2): (point, distance, leg index).
+
+    Zero-length legs are handled (their closest point is the waypoint); a one-waypoint
+    path is that point. A test measure (the "back on the path" checks): the guidance
+    itself never needs it, so it lives here, not in companion/avoid/path.py.
+    """
+    wp = path.waypoints
+    if wp.shape[1] == 1:
+        pt = wp[:, 0]
+        return pt, np.hypot(*(pos - pt).T), np.zeros(path.size, dtype=np.int64)
+    a = wp[:, :-1]
+    real = np.arange(wp.shape[1] - 1)[None, :] < (path.n_waypoints - 1)[:, None]
+    ab = np.where(real[..., None], wp[:, 1:] - a, 0.0)  # padding legs collapse to a point
+    ab2 = np.einsum("bwi,bwi->bw", ab, ab)
+    u = np.einsum("bwi,bwi->bw", pos[:, None, :] - a, ab) / np.maximum(ab2, 1e-12)
+    pts = a + u.clip(0.0, 1.0)[..., None] * ab
+    dist = np.hypot(*(pos[:, None, :] - pts).transpose(2, 0, 1))
+    dist = np.where(real | (np.arange(wp.shape[1] - 1) == 0)[None, :], dist, np.inf)
+    k = np.argmin(dist, axis=1)
+    lanes = np.arange(path.size)
+    return pts[lanes, k], dist[lanes, k], k

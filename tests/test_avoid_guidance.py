@@ -13,11 +13,11 @@ from hypothesis import strategies as st
 from companion.avoid.fields import scaled_radii
 from companion.avoid.guidance import AvoidState, guidance_step, init_avoid_state
 from companion.avoid.limits import limit_turn
-from companion.avoid.path import PathBatch, closest_point
+from companion.avoid.path import PathBatch
 from companion.batch import EgoBatch, TrackBatch
 from companion.config import Airframe, AvoidanceConfig, Config
 from companion.geometry import G
-from tests.avoid_helpers import ego, path, truth_tracks
+from tests.avoid_helpers import closest_point, ego, path, truth_tracks
 
 CFG = Config(airframe=Airframe(speed_mps=12.0, max_yaw_rate_rad_s=math.radians(168.0)),
              avoidance=AvoidanceConfig(r_c_m=2.0, r_s_m=3.0, r_a_m=6.0))

@@ -8,9 +8,9 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from companion.avoid.path import PathBatch, advance, closest_point, legs, waypoint_radius
+from companion.avoid.path import PathBatch, advance, legs, waypoint_radius
 from companion.config import Airframe, AvoidanceConfig, Config
-from tests.avoid_helpers import path
+from tests.avoid_helpers import closest_point, path
 
 CFG = Config(airframe=Airframe(speed_mps=12.0, max_yaw_rate_rad_s=math.radians(45.0)),
              avoidance=AvoidanceConfig(r_s_m=3.0, r_c_m=2.0, r_a_m=6.0))

@@ -22,8 +22,6 @@ import numpy as np
 from companion.avoid.fields import unit_xy
 from companion.config import Config
 
-_TINY = 1e-12
-
 
 @dataclass(frozen=True)
 class PathBatch:
@@ -109,26 +107,3 @@ def advance(path: PathBatch, index: np.ndarray, pos: np.ndarray,
     # Passed: beyond P_c along the incoming leg (zero, so never, at the first waypoint).
     passed = ix.take(flat) * tx + iy.take(flat) * ty < 0.0
     return np.where((reached | passed) & real.take(flat), index + 1, index)
-
-
-def closest_point(path: PathBatch, pos: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Closest point of each lane's polyline to ``pos`` (B, 2): (point, distance, leg index).
-
-    Zero-length legs are handled (their closest point is the waypoint); a one-waypoint
-    path is that point. Used for cross-track error and the "back on the path" checks.
-    """
-    wp = path.waypoints
-    if wp.shape[1] == 1:
-        pt = wp[:, 0]
-        return pt, np.hypot(*(pos - pt).T), np.zeros(path.size, dtype=np.int64)
-    a = wp[:, :-1]
-    real = np.arange(wp.shape[1] - 1)[None, :] < (path.n_waypoints - 1)[:, None]
-    ab = np.where(real[..., None], wp[:, 1:] - a, 0.0)  # padding legs collapse to a point
-    ab2 = np.einsum("bwi,bwi->bw", ab, ab)
-    u = np.einsum("bwi,bwi->bw", pos[:, None, :] - a, ab) / np.maximum(ab2, _TINY)
-    pts = a + u.clip(0.0, 1.0)[..., None] * ab
-    dist = np.hypot(*(pos[:, None, :] - pts).transpose(2, 0, 1))
-    dist = np.where(real | (np.arange(wp.shape[1] - 1) == 0)[None, :], dist, np.inf)
-    k = np.argmin(dist, axis=1)
-    lanes = np.arange(path.size)
-    return pts[lanes, k], dist[lanes, k], k
