@@ -12,6 +12,7 @@ from companion.batch import EgoBatch, SensorFrameBatch
 from companion.config import Config, SensorConfig
 from companion.fusion.detections import frames_to_detections
 from companion.fusion.pipeline import fusion_step, init_tracker
+from companion.fusion.tracker import tracker_predict, tracker_step
 
 SENSORS = (
     SensorConfig("l0", "laser", mount_yaw_rad=math.radians(10)),
@@ -163,3 +164,27 @@ def test_ego_heading_unit_is_the_heading_and_is_shared():
     np.testing.assert_array_equal(s, np.sin(e.heading))
     assert e.heading_unit is e.heading_unit  # worked out once per EgoBatch
     np.testing.assert_array_equal(e.vel, 4.0 * np.stack([c, s], -1))
+
+
+@pytest.mark.parametrize("mode", ["weighted", "sequential"])
+def test_predicting_with_no_look_is_a_step_with_looks_at_nothing(mode):
+    """``tracker_predict`` (how stamped frames are carried on to the step's time) is bit for
+    bit the full ``tracker_step`` fed the same frames marked not fresh, at every step of a
+    tracked scenario, deletions by age included."""
+    cfg = replace(CFG, fusion=replace(CFG.fusion, fusion_mode=mode, delete_after_s=0.35))
+    B = 6
+    state = init_tracker(B, cfg, len(SENSORS))
+    for t, ego, frames in scenario(B, 25, seed=5):
+        state = fusion_step(state, frames, ego, t, cfg)
+        later = t + 0.07
+        quiet = [replace(f, fresh=np.zeros_like(f.fresh)) for f in frames]
+        full = tracker_step(state, frames_to_detections(quiet, ego, cfg), ego, later, cfg)
+        fast = tracker_predict(state, later, cfg)
+        for f in fields(full.tracks):
+            np.testing.assert_array_equal(getattr(fast.tracks, f.name),
+                                          getattr(full.tracks, f.name), err_msg=f.name)
+        for name in ("mem_w", "mem_z", "mem_var", "mem_t", "t", "hits", "looks",
+                     "diameter_known", "next_id"):
+            np.testing.assert_array_equal(getattr(fast, name), getattr(full, name),
+                                          err_msg=name)
+    assert state.tracks.confirmed.sum() >= B  # the scenario really tracks something

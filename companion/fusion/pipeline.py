@@ -7,14 +7,13 @@ code that is optimised is the code that flies (docs/architecture.md: one impleme
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import replace
 
 import numpy as np
 
 from companion.batch import EgoBatch, SensorFrameBatch
 from companion.config import Config
 from companion.fusion.detections import frames_to_detections
-from companion.fusion.tracker import TrackerState, init_tracker, tracker_step
+from companion.fusion.tracker import TrackerState, init_tracker, tracker_predict, tracker_step
 
 __all__ = ["TrackerState", "fusion_step", "init_tracker"]
 
@@ -26,16 +25,15 @@ def fusion_step(state: TrackerState, frames: Sequence[SensorFrameBatch], ego: Eg
     Frames stamped with their measurement time (``SensorFrameBatch.t``: the aircraft's
     drivers) are fused at that time, not at the later step: the tracker steps to the latest
     fresh stamp (clamped to ``[state.t, t]``) with the own-ship moved back along its
-    velocity, then predicts on to ``t`` with no look. Unstamped frames (the simulators)
-    take the step's time, as before.
+    velocity, then predicts on to ``t`` with no look (``tracker_predict``). Unstamped
+    frames (the simulators) take the step's time, as before.
     """
     t_meas = _measured_at(frames, state.t, t)
     if t_meas is None:
         return tracker_step(state, frames_to_detections(frames, ego, cfg), ego, t, cfg)
     then = EgoBatch(pos=ego.pos - ego.vel * (t - t_meas), heading=ego.heading, speed=ego.speed)
     state = tracker_step(state, frames_to_detections(frames, then, cfg), then, t_meas, cfg)
-    unlooked = [replace(f, fresh=np.zeros_like(f.fresh)) for f in frames]
-    return tracker_step(state, frames_to_detections(unlooked, ego, cfg), ego, t, cfg)
+    return tracker_predict(state, t, cfg)
 
 
 def _measured_at(frames: Sequence[SensorFrameBatch], t_state: float, t: float) -> float | None:

@@ -634,3 +634,24 @@ def tracker_step(state: TrackerState, det: DetectionBatch, ego: EgoBatch, t: flo
     maintain(tp, assoc.updated, looked, t, mnt)
     initiate(tp, unexplained(dets, assoc, gated), dets, ego, t, ini)
     return tp.state(t, f.min_diameter_m)
+
+
+def tracker_predict(state: TrackerState, t: float, cfg: Config) -> TrackerState:
+    """Advance the tracker to ``t`` with no look: the predictor, then the maintainer.
+
+    What ``tracker_step`` does with detections from sensors that looked at nothing (no
+    association, no candidate, no lane's M-of-N window advanced; only age deletes), without
+    building and gating an empty batch. The aircraft's stamped frames are fused at their
+    own time and then carried to the step's time this way (companion/fusion/pipeline.py).
+    """
+    f = cfg.fusion
+    t = float(t)
+    dt = t - state.t if math.isfinite(state.t) else 0.0
+    if not dt >= 0.0:
+        raise ValueError(f"time went backwards: step at t={t} after t={state.t}")
+    tp = TrackPlanes.of(state)
+    tp.X, tp.P = predict(tp.X, tp.P, dt, f.sigma_accel_mps2, f.process_noise)
+    nothing = np.zeros(tp.active.shape, bool)
+    maintain(tp, nothing, nothing[:, 0], t, _stage_configs(f)[1])
+    return tp.state(t, f.min_diameter_m)
+
