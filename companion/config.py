@@ -25,7 +25,7 @@ from typing import Any, Literal, Union, get_args, get_origin, get_type_hints
 import yaml
 
 from companion import geometry
-from companion.errors import ConfigError, ConfigFileError, DriverConfigError
+from companion.errors import ConfigError, ConfigFileError
 
 SensorKind = Literal["laser", "lidar", "radar"]
 SENSOR_KINDS: tuple[str, ...] = get_args(SensorKind)
@@ -166,14 +166,6 @@ def transport_kind(transport: Transport | None) -> str:
     if transport is None:
         return "none"
     return "serial" if isinstance(transport, SerialTransport) else "can"
-
-
-def can_transport(sensor: SensorConfig) -> CanTransport:
-    """A radar driver's view of its sensor: the CAN transport, or ``DriverConfigError``."""
-    if not isinstance(sensor.transport, CanTransport):
-        raise DriverConfigError(f"sensor {sensor.id}: transport is "
-                                f"{transport_kind(sensor.transport)}, a radar driver needs can")
-    return sensor.transport
 
 
 @dataclass(frozen=True)
