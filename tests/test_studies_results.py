@@ -4,6 +4,8 @@ profile holds the fit."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 from tools import results
 
 
@@ -53,3 +55,16 @@ def test_both_blocks_are_replaced_and_the_text_between_kept(tmp_path, monkeypatc
     assert results.main(["--write", str(doc)]) == 0
     assert doc.read_text(encoding="utf-8") == (f"{results.BEGIN}\ns\n{results.END}\nmiddle\n"
                                                f"{results.OPT_BEGIN}\no\n{results.OPT_END}\n")
+
+
+def test_the_page_shows_each_figure_the_command_drew_linked_from_the_page(tmp_path: Path) -> None:
+    figures = tmp_path / "out" / "study" / "e1"
+    figures.mkdir(parents=True)
+    for name in ("e1_yaw_rate.png", "e1_trajectories.png", "notes.txt"):
+        (figures / name).write_bytes(b"")
+    docs = tmp_path / "docs"
+    docs.mkdir()
+    assert results.figures_md(figures, docs) == [
+        "![e1 trajectories](../out/study/e1/e1_trajectories.png) "
+        "![e1 yaw rate](../out/study/e1/e1_yaw_rate.png)", ""]
+    assert results.figures_md(tmp_path / "none", docs) == []

@@ -30,6 +30,7 @@ import contextlib
 import io
 import json
 import math
+import os
 import sys
 from datetime import UTC, datetime
 from pathlib import Path
@@ -170,7 +171,8 @@ def _run(out: Path, name: str, argv: list[str], reuse: bool) -> dict[str, Any]:
     return d
 
 
-def markdown(out: Path, calibration: Path | None, reuse: bool = False) -> str:
+def markdown(out: Path, calibration: Path | None, reuse: bool = False,
+             doc_dir: Path = Path("docs")) -> str:
     from companion.config import dump_config
     from sitl.studies.encounter import DEFAULT_PROFILE, load_profile
 
@@ -190,14 +192,16 @@ def markdown(out: Path, calibration: Path | None, reuse: bool = False) -> str:
     for name in ("e1", "e2", "e3", "e4"):
         argv = ["study", name, "--json", "--out", str(out / "study")]
         study[name] = (_run(out, name, argv, reuse), "sitl " + " ".join(argv))
-    parts += e1_md(*study["e1"]) + e2_md(*study["e2"])
+    parts += e1_md(*study["e1"]) + figures_md(out / "study" / "e1", doc_dir)
+    parts += e2_md(*study["e2"]) + figures_md(out / "study" / "e2", doc_dir)
     parts += outcome_md("## E3: sensor range", "range_m", "range (m)", *study["e3"])
+    parts += figures_md(out / "study" / "e3", doc_dir)
     parts += outcome_md("## E4: sensor FOV (0 = the fixed laser)", "fov_deg", "FOV (°)",
-                        *study["e4"])
+                        *study["e4"]) + figures_md(out / "study" / "e4", doc_dir)
     return "\n".join([*parts, END]) + "\n"
 
 
-def optimiser_markdown(out: Path, reuse: bool = False) -> str:
+def optimiser_markdown(out: Path, reuse: bool = False, doc_dir: Path = Path("docs")) -> str:
     """The optimiser block: the four study sets optimised, validated on held-out scenarios."""
     from sitl.optimise.cli import main as optimise_main
 
@@ -226,8 +230,25 @@ def optimiser_markdown(out: Path, reuse: bool = False) -> str:
         parts += [table, "", f"`python tools/optimise_layout.py {' '.join(argv)}`: "
                   f"{d['generations']} generations, {d['evaluations']} evaluations, "
                   f"{d['wall_s']:.0f} s on this machine; figures (convergence, landscape "
-                  f"with the GA's points, the layout on the airframe) in `{d['out']}/`.", ""]
+                  f"with the GA's points, the layout on the airframe) in `{d['out']}/`.", "",
+                  *figures_md(Path(d["out"]), doc_dir)]
     return "\n".join([*parts, OPT_END]) + "\n"
+
+
+def figures_md(folder: Path, doc_dir: Path = Path("docs")) -> list[str]:
+    """Markdown images of every figure the command drew into ``folder``, linked relative to
+    ``doc_dir`` (the results page's folder).
+
+    WHY links into ``out/``: figures are generated output and never committed, so the page
+    shows them once ``python -m tools.results`` (or the command above each table) has run
+    in the checkout; before that the links name the command's output path.
+    """
+    pngs = sorted(folder.glob("*.png"))
+    if not pngs:
+        return []
+    rel = [Path(os.path.relpath(png.resolve(), doc_dir.resolve())).as_posix() for png in pngs]
+    return [" ".join(f"![{png.stem.replace('_', ' ')}]({r})" for png, r in zip(pngs, rel,
+                                                                             strict=True)), ""]
 
 
 def _replace_block(text: str, begin: str, end: str, md: str) -> str:
@@ -244,11 +265,12 @@ def main(argv: list[str] | None = None) -> int:
                    help="read a command's JSON from OUT/json/ where it is already there")
     p.add_argument("--only", choices=("studies", "optimiser"), help="regenerate one block")
     args = p.parse_args(argv)
+    doc_dir = Path("docs") if args.write is None else args.write.parent
     blocks = []
     if args.only in (None, "studies"):
-        blocks.append((BEGIN, END, markdown(args.out, args.calibration, args.reuse)))
+        blocks.append((BEGIN, END, markdown(args.out, args.calibration, args.reuse, doc_dir)))
     if args.only in (None, "optimiser"):
-        blocks.append((OPT_BEGIN, OPT_END, optimiser_markdown(args.out, args.reuse)))
+        blocks.append((OPT_BEGIN, OPT_END, optimiser_markdown(args.out, args.reuse, doc_dir)))
     if args.write is None:
         sys.stdout.write("\n".join(md for _, _, md in blocks))
         return 0
