@@ -21,6 +21,8 @@ from sitl.fastsim.metrics import collisions, summarise
 from sitl.fastsim.plots import save_trajectories
 from sitl.fastsim.scenarios import PLACEMENTS, generate
 
+PLOT_TAIL_S = 15.0  # figures fly on this long after the encounter, to show the rejoin
+
 
 def emit(result: dict[str, Any], as_json: bool, text: str) -> None:
     """Print the result as one JSON object, or the human-readable text."""
@@ -34,7 +36,7 @@ def cmd_scenarios(args: argparse.Namespace) -> int:
                           "see the obstacle with otherwise)")
     scen = generate(args.n, args.seed, cfg, placement=args.placement)
     res = run(scen.world, cfg, scen.noise_keys, layout_yaws(cfg, scen.n),
-              SimSettings(record=args.plot is not None))
+              SimSettings(record=args.plot is not None, tail_s=PLOT_TAIL_S))
     summary = summarise(res.d_min, res.zones, res.valid)
     if args.plot is not None:
         failed = collisions(res.d_min, res.zones, res.valid)

@@ -4,7 +4,10 @@ A trajectory figure shows, per lane: the global path (grey dashes), the flown tr
 (coloured line, thicker where avoidance was engaged), each obstacle's own track (thin
 black line for a moving one) and, at the moment of closest approach, the obstacle with
 its zones: R_c filled red (collision), R_s dashed orange (safety), R_a dotted green
-(action). A cross marks the UAV's position at that moment.
+(action). A cross marks the UAV's position at that moment, and a diamond where the UAV
+is back on the global path after its last engagement (the rejoin). The legend names each
+of these; the view is zoomed on the encounter: the closest approaches, the engaged stretch
+and the rejoin.
 """
 
 from __future__ import annotations
@@ -18,15 +21,39 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.axes import Axes
-from matplotlib.patches import Circle
+from matplotlib.lines import Line2D
+from matplotlib.patches import Circle, Patch
 
 from sitl.fastsim.loop import RunResult
 from sitl.fastsim.world import World
 
+REJOIN_M = 1.0  # back on the global path: within this of it after the last engagement
+
+
+def path_distance(points: np.ndarray, path: np.ndarray) -> np.ndarray:
+    """Each point's (N, 2) distance to the polyline ``path`` (M, 2)."""
+    a, b = path[:-1], path[1:]
+    ab = b - a
+    t = np.einsum("nmk,mk->nm", points[:, None] - a, ab) / np.maximum(
+        np.einsum("mk,mk->m", ab, ab), 1e-12)
+    foot = a + np.clip(t, 0.0, 1.0)[..., None] * ab
+    return np.min(np.hypot(*(points[:, None] - foot).transpose(2, 0, 1)), axis=1)
+
+
+def rejoin_index(traj: np.ndarray, engaged: np.ndarray, path: np.ndarray) -> int | None:
+    """The first sample after the last engaged one that is back within ``REJOIN_M`` of the
+    global path, or None (never engaged, or not back by the end of the run)."""
+    if not engaged.any():
+        return None
+    last = int(np.flatnonzero(engaged)[-1])
+    back = np.flatnonzero(path_distance(traj[last:], path) <= REJOIN_M)
+    return None if back.size == 0 else last + int(back[0])
+
 
 def draw_lane(ax: Axes, world: World, result: RunResult, lane: int, dt: float,
               color: str = "C0", label: str | None = None) -> list[np.ndarray]:
-    """Draw one lane's path, trajectory, obstacles and zones; returns the CPA centres."""
+    """Draw one lane's path, trajectory, obstacles and zones; returns the points the view
+    should hold: the closest approaches, the engaged stretch and the rejoin."""
     if result.trajectory is None:
         raise ValueError("the run was not recorded: use SimSettings(record=True)")
     n = int(world.n_waypoints[lane])
@@ -35,20 +62,25 @@ def draw_lane(ax: Axes, world: World, result: RunResult, lane: int, dt: float,
     keep = np.isfinite(traj[:, 0])
     traj = traj[keep]
     ax.plot(traj[:, 0], traj[:, 1], color=color, lw=1.2, label=label)
+    focus: list[np.ndarray] = []
     if result.engaged is not None:
         eng = np.concatenate([[False], result.engaged[:, lane]])[keep]
         ax.plot(np.where(eng, traj[:, 0], np.nan), np.where(eng, traj[:, 1], np.nan),
                 color=color, lw=3.0, alpha=0.6)
+        focus += list(traj[eng])
+        rejoin = rejoin_index(traj, eng, path)
+        if rejoin is not None:
+            ax.plot(*traj[rejoin], marker="D", color=color, ms=5)
+            focus.append(traj[rejoin])
     times = np.arange(len(traj)) * dt
     obs = world.obstacles
     z = result.zones
-    cpas = []
     for i in np.flatnonzero(obs.valid[lane]):
         centres = obs.p0[lane, i] + obs.vel[lane, i] * times[:, None]
         dist = np.hypot(*(centres - traj).T)
         k = int(np.argmin(dist))
         c = centres[k]
-        cpas.append(c)
+        focus.append(c)
         if np.any(obs.vel[lane, i] != 0.0):
             ax.plot(centres[:, 0], centres[:, 1], color="k", lw=0.6)
         ax.add_patch(Circle(c, z.r_c[lane, i], color="tab:red", alpha=0.5, lw=0))
@@ -57,7 +89,21 @@ def draw_lane(ax: Axes, world: World, result: RunResult, lane: int, dt: float,
         ax.add_patch(Circle(c, obs.radius[lane, i], color="k", alpha=0.8, lw=0))
         ax.plot(*traj[k], marker="x", color=color, ms=6)
     ax.plot(path[:, 0], path[:, 1], color="0.6", ls="--", lw=0.8)
-    return cpas
+    return focus
+
+
+def legend_key() -> list[Line2D | Patch]:
+    """What the marks of ``draw_lane`` mean, for the figure's legend."""
+    return [Line2D([], [], color="0.6", ls="--", lw=0.8, label="global path"),
+            Line2D([], [], color="0.3", lw=1.2, label="UAV path"),
+            Line2D([], [], color="0.3", lw=3.0, alpha=0.6, label="avoidance engaged"),
+            Line2D([], [], color="0.3", ls="", marker="x", label="UAV at closest approach"),
+            Line2D([], [], color="0.3", ls="", marker="D", ms=5, label="rejoin"),
+            Patch(color="k", alpha=0.8, label="obstacle"),
+            Line2D([], [], color="k", lw=0.6, label="moving obstacle's track"),
+            Patch(color="tab:red", alpha=0.5, label="R_c (collision)"),
+            Patch(fill=False, ls="--", color="tab:orange", label="R_s (safety)"),
+            Patch(fill=False, ls=":", color="tab:green", label="R_a (action)")]
 
 
 Drawn = tuple[World, RunResult, int, str | None]  # (world, result, lane, legend label)
@@ -81,18 +127,19 @@ def save_trajectories(path: str | Path, items: Sequence[Drawn], dt: float, title
     """
     out = Path(path)
     out.parent.mkdir(parents=True, exist_ok=True)
-    fig, ax = plt.subplots(figsize=(8, 5))
-    cpas: list[np.ndarray] = []
+    fig, ax = plt.subplots(figsize=(9.5, 5))
+    held: list[np.ndarray] = []
     for j, (world, result, lane, label) in enumerate(items):
-        cpas += draw_lane(ax, world, result, lane, dt, color=f"C{j % 10}", label=label)
-    if focus and cpas:
-        lo = np.min(cpas, axis=0) - 30.0
-        hi = np.max(cpas, axis=0) + 30.0
+        held += draw_lane(ax, world, result, lane, dt, color=f"C{j % 10}", label=label)
+    if focus and held:
+        lo = np.min(held, axis=0) - 30.0
+        hi = np.max(held, axis=0) + 30.0
         ax.set_xlim(lo[0], hi[0])
         ax.set_ylim(lo[1], hi[1])
     plan_axes(ax, title)
-    if any(item[3] for item in items):
-        ax.legend(fontsize=8, loc="best")
+    lanes = [h for h in ax.get_legend_handles_labels()[0] if h.get_label()]
+    ax.legend(handles=lanes + legend_key(), fontsize=7, loc="upper left",
+              bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
     fig.tight_layout()
     fig.savefig(out, dpi=110)
     plt.close(fig)
