@@ -13,6 +13,7 @@ import pytest
 
 from companion.geometry import G
 from sitl.cli import main
+from sitl.studies.encounter import DEFAULT_PROFILE
 
 
 def _json(capsys, argv):
@@ -36,7 +37,9 @@ def test_scenarios_json_and_plots(capsys, tmp_path, layouts):
     argv = ["scenarios", "--layout", str(layouts / "set_c.yaml"), "--n", "3", "--seed", "4",
             "--json", "--plot", str(tmp_path)]
     d = _json(capsys, argv)
-    assert set(d) == {"metric", "failures", "close_calls", "n", "success_rate"}
+    assert set(d) == {"layout", "seed", "placement", "metric", "failures", "close_calls", "n",
+                      "success_rate"}
+    assert (d["layout"], d["seed"], d["placement"]) == (argv[2], 4, "on_path")
     assert d["n"] == 3 and 0 <= d["failures"] <= d["close_calls"] <= 3
     assert d["success_rate"] == 1.0 - d["failures"] / 3
     assert sorted(p.name for p in tmp_path.glob("*.png")) == [
@@ -57,6 +60,7 @@ def test_study_e1_reduced(capsys, tmp_path):
     d = _json(capsys, ["study", "e1", "--speeds", "8,15", "--tol", "40", "--seeds", "3",
                        "--json", "--out", str(tmp_path)])
     rows = d["rows"]
+    assert (d["profile"], d["seed"], d["seeds"]) == (str(DEFAULT_PROFILE), 1, 3)
     assert [r["speed_mps"] for r in rows] == [8.0, 15.0]
     for r in rows:
         assert set(r) == {"speed_mps", "min_yaw_rate_dps", "roll_deg", *OUTCOME_KEYS}
@@ -68,8 +72,10 @@ def test_study_e1_reduced(capsys, tmp_path):
 
 @pytest.mark.slow
 def test_study_e2_reduced(capsys, tmp_path):
-    rows = _json(capsys, ["study", "e2", "--runs", "6", "--scans", "40", "--json",
-                          "--out", str(tmp_path)])["rows"]
+    d = _json(capsys, ["study", "e2", "--runs", "6", "--scans", "40", "--json",
+                       "--out", str(tmp_path)])
+    assert (d["profile"], d["seed"]) == (str(DEFAULT_PROFILE), 2)
+    rows = d["rows"]
     assert [r["matrix"] for r in rows] == ["unbiased", "standard", "debiased", "identity"]
     for r in rows:
         assert 0.0 < r["rms_x_m"] < 2.0 and 0.0 < r["rms_y_m"] < 2.0
@@ -82,8 +88,10 @@ def test_study_e2_reduced(capsys, tmp_path):
 ])
 @pytest.mark.slow
 def test_study_e3_e4_reduced(capsys, tmp_path, name, flag, key, values, figure):
-    rows = _json(capsys, ["study", name, flag, values, "--seeds", "3", "--json",
-                          "--out", str(tmp_path)])["rows"]
+    d = _json(capsys, ["study", name, flag, values, "--seeds", "3", "--json",
+                       "--out", str(tmp_path)])
+    assert d["profile"] == str(DEFAULT_PROFILE) and isinstance(d["seed"], int)
+    rows = d["rows"]
     assert [r[key] for r in rows] == [float(v) for v in values.split(",")]
     assert all(set(r) == {key, *OUTCOME_KEYS} for r in rows)
     _outcome_rows_are_consistent(rows)
@@ -96,6 +104,7 @@ def test_study_e3_e4_reduced(capsys, tmp_path, name, flag, key, values, figure):
 def test_landscape_reduced(capsys, tmp_path, layouts):
     d = _json(capsys, ["landscape", "--set", "a", "--layouts", str(layouts), "--n", "4",
                        "--step", "35", "--json", "--out", str(tmp_path)])
+    assert (d["layout"], d["seed"]) == (str(layouts / "set_a.yaml"), 1)
     assert [r["beta_deg"] for r in d["rows"]] == [0.0, 35.0, 70.0]
     assert all(r["n"] == 4 for r in d["rows"])
     assert len({r["metric"] for r in d["rows"]}) > 1  # β changes what the lasers see

@@ -145,6 +145,7 @@ def test_calibrate_command_writes_a_profile_with_the_fit(capsys, tmp_path, monke
             "--speeds", "8,15", "--json", "--out", str(tmp_path)]
     assert main(argv) == 0
     d = json.loads(capsys.readouterr().out)
+    assert (d["profile"], d["seed"]) == (str(PROFILE), 1)
     assert d["fitted"] == {"r_a_m": 13.0, "swirl_gain": 8.0, "cutoff_deg": 90.0}
     assert len(d["grid"]) == 3 and d["grid"][0]["sse"] <= d["grid"][1]["sse"]
     written = load_config(tmp_path / "e1" / "profile.yaml")
@@ -164,7 +165,7 @@ def test_e3_rows_over_seeds(capsys, tmp_path):
     assert main(["study", "e3", "--profile", str(PROFILE), "--ranges", "10", "--seeds", "2",
                  "--json", "--out", str(tmp_path)]) == 0
     d = json.loads(capsys.readouterr().out)
-    assert d["seeds"] == 2
+    assert (d["profile"], d["seed"], d["seeds"]) == (str(PROFILE), 3, 2)
     (row,) = d["rows"]
     assert set(row) == {"range_m", *OUTCOME_KEYS} and row["seeds"] == 2
     assert (tmp_path / "e3" / "e3_range.png").stat().st_size > 0

@@ -46,7 +46,8 @@ def cmd_scenarios(args: argparse.Namespace) -> int:
                               [(scen.world, res, j, None)], SimSettings().dt,
                               f"{Path(args.layout).name}, seed {args.seed}, scenario {j} "
                               f"({scen.shapes[j]}, V {scen.world.speed[j]:.1f} m/s): {verdict}")
-    d = summary.as_dict()
+    d = {"layout": str(args.layout), "seed": args.seed, "placement": args.placement,
+         **summary.as_dict()}
     text = "\n".join([f"layout {args.layout}, {scen.n} scenarios, seed {args.seed}, "
                       f"placement {args.placement}",
                       f"metric (Eq. 9)  {d['metric']:.3f}",

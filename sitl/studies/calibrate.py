@@ -160,7 +160,8 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     grid = (args.r_a or q.r_a, args.swirl or q.swirl, args.cutoffs or CUTOFF_GRID)
     points = calibrate(profile, speeds, *grid, seeds=seeds, seed=args.seed, tol_dps=tol,
                        slope=args.slope)
-    result = report(points, speeds, seeds, args.slope)
+    result = {"profile": str(args.profile), "seed": args.seed,
+              **report(points, speeds, seeds, args.slope)}
     out = Path(args.out) / "e1"
     out.mkdir(parents=True, exist_ok=True)
     (out / "calibration.json").write_text(json.dumps(result, indent=1) + "\n")

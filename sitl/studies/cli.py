@@ -47,6 +47,7 @@ def cmd_study(args: argparse.Namespace) -> int:
         result = run_e3(out, profile, ranges=args.ranges or RANGES_M, seeds=args.seeds)
     else:
         result = run_e4(out, profile, fovs=args.fovs or FOVS_DEG, seeds=args.seeds)
+    result = {"profile": str(args.profile), **result}
     emit(result, args.json, f"study {args.name} (profile {args.profile})\n"
          f"{table(result['rows'])}\nfigures in {out}/")
     return 0
@@ -54,8 +55,8 @@ def cmd_study(args: argparse.Namespace) -> int:
 
 def cmd_landscape(args: argparse.Namespace) -> int:
     layout = args.layout or args.layouts / f"set_{args.set}.yaml"
-    result = run_landscape(Path(args.out), layout, args.set, n=args.n, seed=args.seed,
-                           step_deg=args.step)
+    result = {"layout": str(layout), **run_landscape(Path(args.out), layout, args.set, n=args.n,
+                                                     seed=args.seed, step_deg=args.step)}
     emit(result, args.json, f"landscape of set ({args.set}), {args.n} scenarios\n"
          f"{table(result['rows'])}\nfigure in {args.out}/")
     return 0

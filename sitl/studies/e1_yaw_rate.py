@@ -149,4 +149,4 @@ def run_e1(out: Path, profile: Config, speeds: tuple[float, ...] = SPEEDS_MPS,
     if drawn:
         save_overlay(out / "e1_trajectories.png", drawn, DT,
                      "E1: head-on at equal speed, radar 50°/120 m, at ω_min (median seed)")
-    return {"seeds": seeds, "rows": rows}
+    return {"seed": seed, "seeds": seeds, "rows": rows}

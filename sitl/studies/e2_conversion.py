@@ -104,7 +104,8 @@ def run_e2(out: Path, profile: Config, runs: int = 100, scans: int = SCANS,
         rows.append({"matrix": m, **readings(e)})
     save_xy(out / "e2_conversion.png", np.arange(1, scans + 1), curves, "scan",
             "RMS position error [m]", "E2: radar CMKF conversions, head-on 8 vs 10 m/s")
-    return {"runs": runs, "scans": scans, "sigma_range_m": round(sensor.sigma_range_m, 5),
+    return {"seed": seed, "runs": runs, "scans": scans,
+            "sigma_range_m": round(sensor.sigma_range_m, 5),
             "sigma_bearing_deg": round(math.degrees(sensor.sigma_bearing_rad), 5),
             "bearing_sigma_rule": "atan(A / (R/2)) / 3 (companion.geometry.sigma_bearing)",
             "p0_velocity_sigma_mps": profile.fusion.max_obstacle_speed_mps,

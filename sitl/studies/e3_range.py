@@ -42,4 +42,4 @@ def run_e3(out: Path, profile: Config, ranges: tuple[float, ...] = RANGES_M, see
     save_overlay(out / "e3_range.png", drawn, DT,
                  f"E3: forward radar (50° FOV), head-on obstacle {OBSTACLE_MPS:g} m/s, "
                  f"UAV {UAV_MPS:g} m/s (median of {seeds} seeds)")
-    return {"seeds": seeds, "rows": rows}
+    return {"seed": seed, "seeds": seeds, "rows": rows}

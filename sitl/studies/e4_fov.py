@@ -50,4 +50,4 @@ def run_e4(out: Path, profile: Config, fovs: tuple[float, ...] = FOVS_DEG, seed:
     save_overlay(out / "e4_fov.png", drawn, DT,
                  f"E4: forward LIDAR, 60° crossing obstacle {OBSTACLE_MPS:g} m/s, "
                  f"UAV {UAV_MPS:g} m/s (median of {seeds} seeds)")
-    return {"seeds": seeds, "rows": rows}
+    return {"seed": seed, "seeds": seeds, "rows": rows}
