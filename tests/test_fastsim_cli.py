@@ -17,8 +17,14 @@ from sitl.studies.encounter import DEFAULT_PROFILE
 
 
 def _json(capsys, argv):
+    return _json_and_progress(capsys, argv)[0]
+
+
+def _json_and_progress(capsys, argv):
+    """The one JSON object on stdout, and the progress lines on stderr."""
     assert main(argv) == 0
-    return json.loads(capsys.readouterr().out)
+    captured = capsys.readouterr()
+    return json.loads(captured.out), captured.err.splitlines()
 
 
 OUTCOME_KEYS = {"d_min_m", "breach", "collision", "seeds", "breaches", "collisions"}
@@ -57,8 +63,10 @@ def test_scenarios_refuses_a_bad_layout(capsys, tmp_path):
 
 @pytest.mark.slow
 def test_study_e1_reduced(capsys, tmp_path):
-    d = _json(capsys, ["study", "e1", "--speeds", "8,15", "--tol", "40", "--seeds", "3",
-                       "--json", "--out", str(tmp_path)])
+    d, progress = _json_and_progress(capsys, ["study", "e1", "--speeds", "8,15", "--tol", "40",
+                                              "--seeds", "3", "--json", "--out", str(tmp_path)])
+    assert progress[0].startswith("sitl study e1: probe 2: 2 of 2 speeds, ω band ")
+    assert progress[-1].startswith("sitl study e1: bisection done after ")
     rows = d["rows"]
     assert (d["profile"], d["seed"], d["seeds"]) == (str(DEFAULT_PROFILE), 1, 3)
     assert [r["speed_mps"] for r in rows] == [8.0, 15.0]
@@ -102,8 +110,10 @@ def test_study_e3_e4_reduced(capsys, tmp_path, name, flag, key, values, figure):
 
 @pytest.mark.slow
 def test_landscape_reduced(capsys, tmp_path, layouts):
-    d = _json(capsys, ["landscape", "--set", "a", "--layouts", str(layouts), "--n", "4",
-                       "--step", "35", "--json", "--out", str(tmp_path)])
+    d, progress = _json_and_progress(capsys, [
+        "landscape", "--set", "a", "--layouts", str(layouts), "--n", "4", "--step", "35",
+        "--json", "--out", str(tmp_path)])
+    assert progress[0].startswith("sitl landscape: flying 3 β × 4 scenarios = 12 lanes")
     assert (d["layout"], d["seed"]) == (str(layouts / "set_a.yaml"), 1)
     assert [r["beta_deg"] for r in d["rows"]] == [0.0, 35.0, 70.0]
     assert all(r["n"] == 4 for r in d["rows"])

@@ -44,6 +44,7 @@ from sitl.fastsim.cli import emit
 from sitl.studies import e1_yaw_rate as e1
 from sitl.studies.encounter import DEFAULT_PROFILE, load_profile, study_config, table
 from sitl.studies.figures import STUDY_E1_SLOPE, linear_fits, save_e1
+from sitl.studies.progress import Progress, quiet, to_stderr
 
 TARGET_SLOPE = STUDY_E1_SLOPE  # °/s per m/s: the study's E1 finding (docs/model.md §9)
 R_A_GRID = (11.0, 12.0, 13.0, 14.0, 15.0, 16.0)
@@ -98,14 +99,17 @@ def fitted(profile: Config, r_a_m: float, swirl_gain: float, cutoff_deg: float) 
 def calibrate(profile: Config, speeds: tuple[float, ...], r_a: tuple[float, ...],
               swirl: tuple[float, ...], cutoffs: tuple[float, ...], seeds: int, seed: int = 1,
               tol_dps: float = 1.0, slope: float = TARGET_SLOPE,
-              evaluate: Evaluate | None = None) -> list[Point]:
+              evaluate: Evaluate | None = None, progress: Progress = quiet) -> list[Point]:
     """Every grid point, best (smallest SSE) first; ties keep the grid order.
 
     ``evaluate`` (default ``e1.min_yaw_rates``) flies E1 for one grid point's config."""
     evaluate = evaluate or e1.min_yaw_rates
     v = np.asarray(speeds, dtype=float)
-    points = []
-    for ra, sm, cut in itertools.product(r_a, swirl, cutoffs):
+    points: list[Point] = []
+    grid = list(itertools.product(r_a, swirl, cutoffs))
+    for ra, sm, cut in grid:
+        progress(f"grid point {len(points) + 1} of {len(grid)}: R_a {ra:g} m, S_m {sm:g}, "
+                 f"θ_c {cut:g}°")
         cfg = study_config(fitted(profile, ra, sm, cut), e1.SENSOR)
         yr = evaluate(cfg, speeds, seeds, seed, tol_dps)
         points.append(Point(ra, sm, cut, tuple(float(w) for w in yr.omega_min_dps),
@@ -159,7 +163,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     speeds, seeds, tol = args.speeds or q.speeds, args.seeds or q.seeds, args.tol or q.tol
     grid = (args.r_a or q.r_a, args.swirl or q.swirl, args.cutoffs or CUTOFF_GRID)
     points = calibrate(profile, speeds, *grid, seeds=seeds, seed=args.seed, tol_dps=tol,
-                       slope=args.slope)
+                       slope=args.slope, progress=to_stderr("sitl calibrate e1"))
     result = {"profile": str(args.profile), "seed": args.seed,
               **report(points, speeds, seeds, args.slope)}
     out = Path(args.out) / "e1"

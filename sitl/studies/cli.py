@@ -22,6 +22,7 @@ from sitl.studies.e3_range import RANGES_M, run_e3
 from sitl.studies.e4_fov import FOVS_DEG, run_e4
 from sitl.studies.encounter import DEFAULT_PROFILE, DEFAULT_SEEDS, load_profile, table
 from sitl.studies.landscape import run_landscape
+from sitl.studies.progress import to_stderr
 
 
 def _floats(text: str) -> tuple[float, ...]:
@@ -40,7 +41,7 @@ def cmd_study(args: argparse.Namespace) -> int:
     profile = load_profile(args.profile)
     if args.name == "e1":
         result = run_e1(out, profile, speeds=args.speeds or SPEEDS_MPS, tol_dps=args.tol,
-                        seeds=args.seeds)
+                        seeds=args.seeds, progress=to_stderr("sitl study e1"))
     elif args.name == "e2":
         result = run_e2(out, profile, runs=args.runs, scans=args.scans)
     elif args.name == "e3":
@@ -56,7 +57,8 @@ def cmd_study(args: argparse.Namespace) -> int:
 def cmd_landscape(args: argparse.Namespace) -> int:
     layout = args.layout or args.layouts / f"set_{args.set}.yaml"
     result = {"layout": str(layout), **run_landscape(Path(args.out), layout, args.set, n=args.n,
-                                                     seed=args.seed, step_deg=args.step)}
+                                                     seed=args.seed, step_deg=args.step,
+                                                     progress=to_stderr("sitl landscape"))}
     emit(result, args.json, f"landscape of set ({args.set}), {args.n} scenarios\n"
          f"{table(result['rows'])}\nfigure in {args.out}/")
     return 0

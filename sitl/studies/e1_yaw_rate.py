@@ -40,6 +40,7 @@ from sitl.studies.encounter import (
     study_config,
 )
 from sitl.studies.figures import save_e1, save_overlay
+from sitl.studies.progress import Progress, quiet
 
 SPEEDS_MPS = tuple(float(v) for v in range(8, 16))
 LOW_DPS = 5.0
@@ -100,7 +101,7 @@ class YawRates:
 
 
 def min_yaw_rates(cfg: Config, speeds: tuple[float, ...], seeds: int, seed: int = 1,
-                  tol_dps: float = 1.0) -> YawRates:
+                  tol_dps: float = 1.0, progress: Progress = quiet) -> YawRates:
     """Bisect ω_min for every speed at once (one batch per halving); see the module doc."""
     v = np.asarray(speeds, dtype=float)
     first = _fly(cfg, v, np.full(v.size, HIGH_DPS), seed, seeds)
@@ -113,6 +114,8 @@ def min_yaw_rates(cfg: Config, speeds: tuple[float, ...], seeds: int, seed: int 
         if not todo.any():
             break
         mid = 0.5 * (lo + hi)
+        progress(f"probe {probes + 1}: {int(todo.sum())} of {v.size} speeds, ω band "
+                 f"{float(np.max((hi - lo)[todo])):.1f} °/s (to {tol_dps:g})")
         passed = _passes(_fly(cfg, v[todo], mid[todo], seed, seeds).d_min, r_s)
         probes += 1
         idx = np.flatnonzero(todo)
@@ -122,9 +125,11 @@ def min_yaw_rates(cfg: Config, speeds: tuple[float, ...], seeds: int, seed: int 
 
 
 def run_e1(out: Path, profile: Config, speeds: tuple[float, ...] = SPEEDS_MPS,
-           tol_dps: float = 1.0, seed: int = 1, seeds: int = DEFAULT_SEEDS) -> dict[str, Any]:
+           tol_dps: float = 1.0, seed: int = 1, seeds: int = DEFAULT_SEEDS,
+           progress: Progress = quiet) -> dict[str, Any]:
     cfg = study_config(profile, SENSOR)
-    yr = min_yaw_rates(cfg, speeds, seeds, seed, tol_dps)
+    yr = min_yaw_rates(cfg, speeds, seeds, seed, tol_dps, progress)
+    progress(f"bisection done after {yr.probes} probes; flying ω_min for the figures")
     found = np.isfinite(yr.omega_min_dps)
     final = _fly(cfg, yr.speeds[found], yr.omega_min_dps[found], seed, seeds, record=True) \
         if found.any() else None

@@ -20,15 +20,18 @@ from companion.config import load_config
 from sitl.fastsim.evaluate import evaluate, symmetric_yaws
 from sitl.fastsim.plots import save_xy
 from sitl.fastsim.scenarios import generate
+from sitl.studies.progress import Progress, quiet
 
 
 def run_landscape(out: Path, layout: Path, set_name: str = "a", n: int = 50, seed: int = 1,
-                  step_deg: float = 2.0) -> dict[str, Any]:
+                  step_deg: float = 2.0, progress: Progress = quiet) -> dict[str, Any]:
     """f(β) of the symmetric set in ``layout``; ``set_name`` labels the JSON and figure."""
     cfg = load_config(layout)
     betas = np.arange(0.0, 70.0 + 1e-9, step_deg)
     scenarios = generate(n, seed, cfg)
+    progress(f"flying {betas.size} β × {n} scenarios = {betas.size * n} lanes in one batch")
     summaries, _ = evaluate(cfg, scenarios, symmetric_yaws(cfg, np.radians(betas)))
+    progress("flown; drawing the figure")
     rows = [{"beta_deg": float(b), **s.as_dict()} for b, s in zip(betas, summaries, strict=True)]
     save_xy(out / f"landscape_{set_name}.png", betas,
             {"f(β)": np.array([r["metric"] for r in rows])}, "β [°]", "metric f (Eq. 9)",
