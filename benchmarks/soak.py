@@ -229,6 +229,7 @@ class Soak:
         f.steps.clear()
         f.track.clear()
         f.tap.written.clear()
+        f.client.received.clear()  # the in-memory MAVLink client keeps every message
         del f.modes[:-1]
         for d in self.lw20s:
             d.link.device.sent.clear()
