@@ -317,8 +317,8 @@ class MavlinkConfig:
 
     endpoint: str = key("pymavlink connection string", "udpin:127.0.0.1:14560")
     flavour: Literal["ardupilot", "px4"] = key(
-        "autopilot (px4 is rejected at start: not implemented, docs/companion.md)",
-        "ardupilot")
+        "autopilot: ardupilot (GUIDED) or px4 (fixed-wing OFFBOARD, docs/companion.md "
+        "\"PX4\")", "ardupilot")
     source_system: int = key("MAVLink system id (the autopilot's)", 1, lo=1, hi=255)
     source_component: int = key("MAVLink component id (191 = onboard computer)", 191, lo=1,
                                 hi=255)
@@ -326,13 +326,14 @@ class MavlinkConfig:
                                       "source_system", None, lo=1, hi=255)
     autopilot_compid: int = key("the autopilot's component id; 0 = any component of that "
                                 "sysid", 1, lo=0, hi=255)
-    autopilot: Literal["ardupilotmega", "any"] = key(
-        "HEARTBEAT.autopilot locked on; any = any but INVALID (docs/companion.md)",
-        "ardupilotmega")
+    autopilot: Literal["ardupilotmega", "px4", "any"] = key(
+        "HEARTBEAT.autopilot locked on (the flavour's: ardupilotmega or px4); any = any "
+        "but INVALID (docs/companion.md)", "ardupilotmega")
     guidance_rate_hz: float = key("rate of the fusion + guidance step and of roll setpoints",
                                   10.0, unit="Hz", lo=0.5, hi=100.0)
     steering: Literal["heading", "attitude"] = key(
-        "GUIDED_CHANGE_HEADING (43002), or a roll-only SET_ATTITUDE_TARGET stream", "heading")
+        "GUIDED_CHANGE_HEADING (43002), or a SET_ATTITUDE_TARGET stream (roll only on "
+        "ArduPlane; px4 takes attitude only)", "heading")
     hand_back_s: float = key("disengaged for this long before AUTO is restored", 3.0,
                              unit="s", lo=0.0, hi=120.0)
     course_resend_deg: float = key("43002 is re-sent when the course changes by more than "
@@ -340,6 +341,16 @@ class MavlinkConfig:
     course_refresh_s: float = key("... or at least this often", 2.0, unit="s", lo=0.1, hi=60.0)
     lateral_accel_min_mps2: float = key("floor of 43002's lateral-acceleration limit "
                                         "(param3)", 5.0, unit="m/s²", lo=0.05, hi=50.0)
+    offboard_prestream_s: float = key("px4: setpoints streamed this long before OFFBOARD is "
+                                      "requested", 1.0, unit="s", lo=0.5, hi=10.0)
+    offboard_thrust: float = key("px4: SET_ATTITUDE_TARGET thrust in level flight "
+                                 "(≈ FW_THR_TRIM)", 0.5, lo=0.05, hi=1.0)
+    offboard_pitch_trim_rad: float = key("px4: pitch of level flight at that thrust", 2.0,
+                                         yaml="offboard_pitch_trim_deg", unit="°", lo=-10.0,
+                                         hi=15.0, deg=True)
+    offboard_max_pitch_rad: float = key("px4: |pitch| sent by the altitude hold at most", 15.0,
+                                        yaml="offboard_max_pitch_deg", unit="°", lo=1.0,
+                                        hi=30.0, deg=True)
     ego_timeout_s: float = key("ego state older than this: do not engage, hand back if "
                                "engaged", 1.0, unit="s", lo=0.05, hi=10.0)
     sensor_timeout_s: float = key("a sensor silent for this long is stale (same failsafe)",

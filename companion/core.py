@@ -69,21 +69,20 @@ from companion.batch import EgoBatch, Guidance
 from companion.config import Config, ConfigError
 from companion.fusion.pipeline import fusion_step, init_tracker
 from companion.link.commands import (
-    AUTO,
-    GUIDED,
     SET_MODE,
     AckBook,
     Guard,
     HeadingLoop,
     HeadingSteering,
+    OffboardSteering,
     Target,
     make_steering,
     set_mission_current_message,
-    set_mode_message,
 )
 from companion.link.ego import EgoTracker, MissionPath, mission_path
+from companion.link.flavour import FLAVOURS
 from companion.link.gcs import Fov, Ground, Picture, Threat
-from companion.link.mission import MissionDownload, expected_total, mission_item_key
+from companion.link.mission import MissionDownload, mission_item_key
 from companion.measurement import Return, Scan
 from companion.plausibility import PlausibilityMonitor
 from companion.sensor_inbox import SensorInbox
@@ -113,10 +112,18 @@ def check_supported(cfg: Config) -> None:
     if not cfg.sensors:
         raise ConfigError("sensors", [], "at least one sensor (the companion has nothing to "
                           "avoid with otherwise)")
-    if cfg.mavlink.flavour != "ardupilot":
-        raise ConfigError("mavlink.flavour", cfg.mavlink.flavour,
-                          "ardupilot (the companion app does not implement PX4 yet; "
+    mc = cfg.mavlink
+    wanted = {"ardupilot": "ardupilotmega", "px4": "px4"}[mc.flavour]
+    if mc.autopilot not in (wanted, "any"):
+        raise ConfigError("mavlink.autopilot", mc.autopilot,
+                          f"{wanted} or any (the autopilot of flavour {mc.flavour})")
+    if mc.flavour == "px4" and mc.steering != "attitude":
+        raise ConfigError("mavlink.steering", mc.steering,
+                          "attitude (PX4 fixed-wing OFFBOARD is steered by SET_ATTITUDE_TARGET; "
                           "see docs/companion.md 'PX4')")
+    if mc.flavour == "px4" and mc.guidance_rate_hz <= 2.0:
+        raise ConfigError("mavlink.guidance_rate_hz", mc.guidance_rate_hz,
+                          "more than 2 Hz with px4 (the OFFBOARD setpoint stream)")
 
 
 def path_batch(path: MissionPath) -> PathBatch:
@@ -137,9 +144,10 @@ class CompanionCore:
                               max_speed_mps=GROUND_SPEED_FACTOR * cfg.airframe.speed_mps)
         self.inbox = SensorInbox(cfg)
         self.plausibility = PlausibilityMonitor(cfg)
-        self.mission = MissionDownload()
+        self.fl = FLAVOURS[mc.flavour]  # what differs between ArduPlane and PX4
+        self.mission = MissionDownload(total=self.fl.expected_total)
         self.guard = Guard(cfg)
-        self.steering = make_steering(cfg)
+        self.steering = make_steering(cfg, self._altitude)
         self.acks = AckBook()
         self.tracker = init_tracker(1, cfg, len(cfg.sensors))
         self.ground = Ground(cfg.gcs, [Fov(s.mount_yaw_rad, s.fov_rad, s.range_m)
@@ -183,6 +191,7 @@ class CompanionCore:
         self._reasons: list[str] = ["no autopilot heartbeat"]
         self._degraded: list[str] = []  # sensors lost while others still see (not failsafe)
         self._held = False  # the last step held an engagement back (a suspect sensor)
+        self._stream_since: float | None = None  # PX4: when the setpoint stream began
 
     # ------------------------------------------------------------------ inputs
 
@@ -220,7 +229,15 @@ class CompanionCore:
         self.inbox.put(m, t)
         self.plausibility.put(m, t)
 
+    def _altitude(self) -> tuple[float, float] | None:
+        """(height above home m, climb m/s) of the latest accepted fix, if any."""
+        e = self.ego
+        return None if e.alt_rel_m is None or e.climb_mps is None else (e.alt_rel_m,
+                                                                          e.climb_mps)
+
     def _missing_params(self) -> list[str]:
+        if not self.fl.heading_params:
+            return []  # PX4: no heading loop of the autopilot's to model
         p = self.autopilot_params
         missing = [] if "GUIDED_P" in p else ["GUIDED_P"]
         if "ROLL_LIMIT_DEG" not in p and "LIM_ROLL_CD" not in p:
@@ -265,8 +282,7 @@ class CompanionCore:
         if mc.autopilot_compid and src[1] != mc.autopilot_compid:
             return "compid"
         if msg.autopilot == mav.MAV_AUTOPILOT_INVALID or (
-                mc.autopilot == "ardupilotmega"
-                and msg.autopilot != mav.MAV_AUTOPILOT_ARDUPILOTMEGA):
+                mc.autopilot != "any" and msg.autopilot != self.fl.autopilot):
             return "autopilot"
         if msg.type not in ACCEPTED_TYPES:
             return "type"
@@ -312,13 +328,15 @@ class CompanionCore:
                 self._engaged(t)
             else:
                 self.phase, self._verify_until = Phase.MONITOR, t + HANDBACK_VERIFY_S
-            self.mode, self._mode_set_t = (GUIDED if self.phase is Phase.ENGAGED else AUTO), t
+            self.mode = self.fl.steer if self.phase is Phase.ENGAGED else self.fl.auto
+            self._mode_set_t = t
         elif result != mav.MAV_RESULT_IN_PROGRESS:
             self._retry_t = t + self.cfg.mavlink.ack_timeout_s
 
     def _engaged(self, t: float) -> None:
         self.phase = Phase.ENGAGED
-        self.steering.reset()
+        if not self.fl.offboard_stream:  # PX4's stream (and its altitude) began engaging
+            self.steering.reset()
         self._calm_since = None
 
     # ------------------------------------------------------------------ the step
@@ -426,7 +444,7 @@ class CompanionCore:
                 or self.ego.mission_id != self._mission_id):
             return True
         total = self.ego.mission_total
-        if total is not None and total != expected_total(len(self.mission.items)):
+        if total is not None and total != self.fl.expected_total(len(self.mission.items)):
             return True
         return self.phase is Phase.MONITOR and t - self._mission_t >= MISSION_RECHECK_S
 
@@ -444,7 +462,7 @@ class CompanionCore:
         if self.path is not None and items == self._path_items:
             return
         self._path_items = items
-        self.path = mission_path(self.mission.items, self.ego.frame)
+        self.path = mission_path(self.mission.items, self.ego.frame, self.fl.first_seq)
         self.path_batch = None if self.path is None else path_batch(self.path)
         self.avoid = (None if self.path_batch is None
                       else init_avoid_state(self.path_batch, self.cfg))
@@ -482,14 +500,20 @@ class CompanionCore:
     # ------------------------------------------------------------------ the supervisor
 
     def _supervise(self, t: float, ego: EgoBatch | None) -> list[mav.MAVLink_message]:
+        out = self._supervise_phase(t, ego)
+        if self.fl.offboard_stream:
+            return self._offboard_stream(t, ego, not self._reasons, out)
+        return out
+
+    def _supervise_phase(self, t: float, ego: EgoBatch | None) -> list[mav.MAVLink_message]:
         healthy = not self._reasons
         threat = self.guidance is not None and bool(self.guidance.engaged[0])
         self._update_declined(t, threat)
         if self.phase is Phase.MONITOR:
-            if t < self._verify_until and self._confirmed_since(GUIDED, self._mode_set_t):
+            if t < self._verify_until and self._confirmed_since(self.fl.steer, self._mode_set_t):
                 self.counts["hand_back_repeats"] += 1  # the ACK was not for our AUTO
                 return self._hand_back(t, count=False)
-            wanted = (threat and healthy and self.mode == AUTO and t >= self._retry_t
+            wanted = (threat and healthy and self.mode == self.fl.auto and t >= self._retry_t
                       and self._declined is None)
             held = wanted and bool(self.plausibility.suspect())
             if held and not self._held:
@@ -500,13 +524,59 @@ class CompanionCore:
             if wanted:
                 self.phase, self._attempts, self._phase_t = Phase.ENGAGING, 0, t
                 self.counts["engagements"] += 1
-                return self._request(GUIDED, t)
-            return []
+                if not self.fl.offboard_stream:
+                    return self._request(self.fl.steer, t)
+                # PX4 refuses OFFBOARD until setpoints stream: the request waits for them
+                since = t if self._stream_since is None else self._stream_since
+                self._retry_t = since + self.cfg.mavlink.offboard_prestream_s
+            else:
+                return []
         if self.phase is Phase.ENGAGING:
             return self._engaging(t, threat and healthy)
         if self.phase is Phase.HANDING_BACK:
             return self._handing_back(t)
         return self._engaged_step(t, ego, threat, healthy)
+
+    def _offboard_stream(self, t: float, ego: EgoBatch | None, healthy: bool,
+                         out: list[mav.MAVLink_message]) -> list[mav.MAVLink_message]:
+        """PX4: add this step's OFFBOARD setpoint to ``out`` while a stream is wanted.
+
+        Wanted from the first confirmed track in AUTO (so the stream has run for
+        ``offboard_prestream_s`` by the time an encounter engages, and the OFFBOARD
+        request is not held back; PX4 ignores the setpoints outside OFFBOARD,
+        mavlink_receiver.cpp) until AUTO is confirmed again after an engagement.
+        """
+        tr = self.tracker.tracks
+        wanted = self.phase is not Phase.MONITOR or (
+            healthy and self.mode == self.fl.auto and self._declined is None
+            and bool((tr.active & tr.confirmed)[0].any()))
+        if not wanted:
+            self._stream_since = None
+            return out
+        if self._stream_since is None:
+            self._stream_since = t
+            self.steering.reset()  # the altitude to hold is the one the stream starts at
+        if any(m.get_type() == "SET_ATTITUDE_TARGET" for m in out):
+            return out
+        return self._stream(t, ego) + out
+
+    def _stream(self, t: float, ego: EgoBatch | None) -> list[mav.MAVLink_message]:
+        """PX4: this step's OFFBOARD setpoint (docs/companion.md "PX4").
+
+        One goes out every step of a stream: before the request (PX4 refuses OFFBOARD
+        without a fresh one, offboardCheck.cpp), while steering, and while handing back (a
+        lost AUTO request must not leave the aircraft in OFFBOARD without setpoints: after
+        COM_OF_LOSS_T PX4 would fly its COM_OBL_RC_ACT failsafe instead of the mission).
+        The guidance's setpoint while a threat is assessed, else wings level.
+        """
+        steering = self.steering
+        assert isinstance(steering, OffboardSteering) and self.target is not None
+        if (self.phase in (Phase.ENGAGING, Phase.ENGAGED) and self.guidance is not None
+                and ego is not None):
+            sp = self.guard.setpoint(self.guidance, ego)
+            if sp is not None:
+                return steering.step(self.target, sp, t)
+        return steering.level(self.target, t, None if ego is None else float(ego.heading[0]))
 
     def _update_declined(self, t: float, threat: bool) -> None:
         """An encounter the pilot ended stays declined until ``hand_back_s`` without threat."""
@@ -526,12 +596,12 @@ class CompanionCore:
         self.phase = Phase.MONITOR
 
     def _pilot_mode(self, since: float) -> bool:
-        """A mode neither AUTO nor GUIDED confirmed after ``since``: the pilot's choice."""
-        return (self.mode is not None and self.mode not in (AUTO, GUIDED)
+        """A mode neither AUTO nor the steering mode confirmed after ``since``: the pilot's."""
+        return (self.mode is not None and self.mode not in (self.fl.auto, self.fl.steer)
                 and self._mode_confirm_t > since)
 
     def _engaging(self, t: float, wanted: bool) -> list[mav.MAVLink_message]:
-        if self._confirmed_since(GUIDED, self._phase_t):
+        if self._confirmed_since(self.fl.steer, self._phase_t):
             self.counts["guided_by_heartbeat"] += 1  # the ACK was lost (or spoofed away)
             self._engaged(t)
             return []
@@ -548,24 +618,24 @@ class CompanionCore:
         refused = not self.acks.waiting(SET_MODE) and t >= self._retry_t
         if not (overdue or refused):
             return []
-        if self._hb_mode not in (None, AUTO, GUIDED):
+        if self._hb_mode not in (None, self.fl.auto, self.fl.steer):
             return []  # one HEARTBEAT says a pilot's mode: wait for the next before retrying
         if self._attempts >= MODE_ATTEMPTS:
             self.counts["engage_give_ups"] += 1
             out = self._hand_back(t, count=False)
             self._declined, self._declined_calm = -1, None
             return out
-        return self._request(GUIDED, t)
+        return self._request(self.fl.steer, t)
 
     def _handing_back(self, t: float) -> list[mav.MAVLink_message]:
-        if self._confirmed_since(AUTO, self._phase_t) or self._pilot_mode(self._phase_t):
+        if self._confirmed_since(self.fl.auto, self._phase_t) or self._pilot_mode(self._phase_t):
             self.phase = Phase.MONITOR
             self.acks.forget(SET_MODE)
             return []
         timeout = self.cfg.mavlink.ack_timeout_s
         if self.acks.overdue(SET_MODE, t, timeout) or (
                 not self.acks.waiting(SET_MODE) and t >= self._retry_t):
-            return self._request(AUTO, t)
+            return self._request(self.fl.auto, t)
         return []
 
     def _engaged_step(self, t: float, ego: EgoBatch | None, threat: bool,
@@ -575,11 +645,11 @@ class CompanionCore:
         if not healthy:
             self.counts["failsafe_hand_backs"] += 1
             return self._hand_back(t)
-        if self.mode != GUIDED:
+        if self.mode != self.fl.steer:
             self.counts["overridden"] += 1
             self._decline(t)
             return []
-        if self._hb_mode not in (None, GUIDED) and t - self._mode_set_t >= MODE_GRACE_S:
+        if self._hb_mode not in (None, self.fl.steer) and t - self._mode_set_t >= MODE_GRACE_S:
             return []  # one HEARTBEAT says otherwise: hold off until the next one
         assert self.guidance is not None and ego is not None
         out: list[mav.MAVLink_message] = []
@@ -596,11 +666,11 @@ class CompanionCore:
 
     def _request(self, mode: int, t: float) -> list[mav.MAVLink_message]:
         assert self.target is not None
-        if mode == GUIDED:
+        if mode == self.fl.steer:
             self._attempts += 1
         self._retry_t = t + self.cfg.mavlink.ack_timeout_s
         self.acks.expect(SET_MODE, t)
-        return [set_mode_message(self.target, mode)]
+        return [self.fl.set_mode_message(self.target, mode)]
 
     def _hand_back(self, t: float, count: bool = True) -> list[mav.MAVLink_message]:
         assert self.target is not None
@@ -613,7 +683,7 @@ class CompanionCore:
             seq = self.path.seq_of_index(int(self.avoid.waypoint[0]))
             if seq > current:
                 out.append(set_mission_current_message(self.target, seq))
-        return out + self._request(AUTO, t)
+        return out + self._request(self.fl.auto, t)
 
     # ------------------------------------------------------------------ reporting
 

@@ -134,10 +134,23 @@ def test_all_finite_spots_a_nan_anywhere():
     assert not all_finite(bad)
 
 
-def test_px4_and_transportless_sensors_are_refused_at_start():
-    with pytest.raises(ConfigError, match=r"mavlink\.flavour.*PX4"):
-        CompanionCore(parse_config({"mavlink": {"flavour": "px4"},
-                                    "sensors": [{"kind": "laser"}]}))
+@pytest.mark.parametrize(("mavlink", "key"), [
+    ({"flavour": "px4", "autopilot": "px4"}, "mavlink.steering"),  # heading: not on PX4
+    ({"flavour": "px4", "steering": "attitude"}, "mavlink.autopilot"),  # ardupilotmega
+    ({"flavour": "ardupilot", "autopilot": "px4"}, "mavlink.autopilot"),
+    ({"flavour": "px4", "autopilot": "px4", "steering": "attitude", "guidance_rate_hz": 2.0},
+     "mavlink.guidance_rate_hz"),  # PX4's OFFBOARD stream must run at more than 2 Hz
+])
+def test_a_px4_link_that_cannot_work_is_refused_naming_the_key(mavlink, key):
+    with pytest.raises(ConfigError) as err:
+        CompanionCore(parse_config({"mavlink": mavlink, "sensors": [{"kind": "laser"}]}))
+    assert err.value.key == key
+    CompanionCore(parse_config({"mavlink": {"flavour": "px4", "autopilot": "any",
+                                            "steering": "attitude"},
+                                "sensors": [{"kind": "laser"}]}))  # a working PX4 link
+
+
+def test_transportless_sensors_are_refused_at_start():
     with pytest.raises(ConfigError, match="at least one sensor"):
         CompanionCore(parse_config({}))
     with pytest.raises(ConfigError) as err:
@@ -163,11 +176,12 @@ def test_px4_and_transportless_sensors_are_refused_at_start():
     assert snapshot(usharp["u"], 0.0)["u"]["malformed"] == 0
 
 
-def test_companion_run_refuses_px4_naming_the_key(tmp_path, capsys):
+def test_companion_run_refuses_px4_with_heading_steering_naming_the_key(tmp_path, capsys):
     from companion.cli import main
 
     cfg = tmp_path / "px4.yaml"
-    cfg.write_text("mavlink: {flavour: px4}\nsensors: [{kind: laser, transport: "
-                   "{kind: serial, port: /dev/ttyS9}}]\n")
+    cfg.write_text("mavlink: {flavour: px4, autopilot: px4}\nsensors: [{kind: laser, "
+                   "transport: {kind: serial, port: /dev/ttyS9}}]\n")
     assert main(["run", "--config", str(cfg)]) == 2
-    assert "mavlink.flavour" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "mavlink.steering" in err and "Traceback" not in err

@@ -1,4 +1,7 @@
-"""Guidance -> MAVLink for ArduPlane: mode changes, steering setpoints, and their guard.
+"""Guidance -> MAVLink: mode changes, steering setpoints, and their guard.
+
+ArduPlane below; PX4's OFFBOARD steering is ``OffboardSteering`` (the rest of what
+differs for PX4 is companion/link/flavour.py).
 
 What ArduPlane does with each input is in docs/companion.md ("Fields read", "Steering");
 the choices here follow from it:
@@ -25,6 +28,15 @@ the choices here follow from it:
   only; pitch and throttle stay with TECS), the coordinated-turn roll, streamed every
   step (Plane drops it 3 s after the last one, which makes it self-expiring).
 
+- PX4 (``OffboardSteering``): SET_ATTITUDE_TARGET with ``type_mask`` 7 (body rates
+  ignored; ``q`` and ``thrust`` used), every step. PX4 takes the whole attitude and the
+  thrust: ``MavlinkReceiver::handle_message_set_attitude_target``
+  (src/modules/mavlink/mavlink_receiver.cpp) puts ``thrust`` in ``thrust_body[0]`` for a
+  fixed wing only when THROTTLE_IGNORE is clear (set, the setpoint's thrust stays 0), and
+  in OFFBOARD attitude control no position controller (TECS) runs. So roll is the
+  coordinated-turn roll, pitch holds the altitude the engagement started at
+  (trim + k_h·(h_ref - h) - k_v·climb, clamped), thrust is ``offboard_thrust``.
+
 The guard: a guidance record with a NaN/inf or a turn rate beyond ω_max is counted in
 ``bad_records`` and replaced by a safe hold (the last good course, else the current
 heading; wings level in attitude mode), never sent. Every value that goes out is inside
@@ -36,6 +48,7 @@ message for non-finite fields as a last line (``all_finite``).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
@@ -50,6 +63,9 @@ from companion.link.frames import enu_rad_to_ned_deg, enu_roll_to_ned
 AUTO, LOITER, GUIDED = mav.PLANE_MODE_AUTO, mav.PLANE_MODE_LOITER, mav.PLANE_MODE_GUIDED
 HEADING_TYPE_COURSE = 0
 ROLL_ONLY_MASK = 198  # 0b1100_0110: ignore attitude, pitch/yaw rate, throttle; roll from q
+PX4_ATTITUDE_MASK = 0b0000_0111  # ignore the body rates: attitude from q, thrust used
+ALT_GAIN = 0.02  # [PROP] PX4 offboard: rad of pitch per metre below the reference altitude
+CLIMB_GAIN = 0.05  # [PROP] ... and per m/s of climb (damping)
 SET_MODE = mav.MAV_CMD_DO_SET_MODE
 CHANGE_HEADING = mav.MAV_CMD_GUIDED_CHANGE_HEADING
 SET_MISSION_CURRENT = mav.MAV_CMD_DO_SET_MISSION_CURRENT
@@ -215,7 +231,67 @@ class AttitudeSteering:
             int(t * 1000.0) & 0xFFFFFFFF, *target, ROLL_ONLY_MASK, q, 0.0, 0.0, 0.0, 0.0)]
 
 
-def make_steering(cfg: Config) -> HeadingSteering | AttitudeSteering:
+Altitude = Callable[[], tuple[float, float] | None]  # (height m, climb m/s) if known
+
+
+@dataclass
+class OffboardSteering:
+    """PX4 fixed-wing OFFBOARD: roll, pitch and thrust in one SET_ATTITUDE_TARGET, every
+    step (the module docstring). ``level`` is the wings-level setpoint streamed while no
+    guidance steers: before the switch (PX4 needs the stream first) and while handing back
+    (a lost AUTO request must not leave OFFBOARD without setpoints)."""
+
+    cfg: Config
+    altitude: Altitude
+    sent: int = 0
+    _ref: float | None = None
+
+    def reset(self) -> None:
+        """A new engagement: the altitude to hold is taken afresh."""
+        self._ref = None
+
+    def pitch(self) -> float:
+        """NED pitch holding the reference altitude, within ± ``offboard_max_pitch``."""
+        mc = self.cfg.mavlink
+        now = self.altitude()
+        if now is None or not all(math.isfinite(v) for v in now):
+            return mc.offboard_pitch_trim_rad
+        height, climb = now
+        if self._ref is None:
+            self._ref = height
+        pitch = mc.offboard_pitch_trim_rad + ALT_GAIN * (self._ref - height) - CLIMB_GAIN * climb
+        lim = mc.offboard_max_pitch_rad
+        return min(max(pitch, -lim), lim)
+
+    def step(self, target: Target, sp: Setpoint, t: float) -> list[mav.MAVLink_message]:
+        return [self._message(target, t, enu_roll_to_ned(sp.roll), sp.heading)]
+
+    def level(self, target: Target, t: float, heading: float | None) -> list[mav.MAVLink_message]:
+        """Wings level; ``heading`` (ENU course, rad) for the quaternion's yaw if known."""
+        return [self._message(target, t, 0.0, heading)]
+
+    def _message(self, target: Target, t: float, roll: float,
+                 heading: float | None) -> mav.MAVLink_message:
+        lim = self.cfg.airframe.max_roll_rad
+        roll = min(max(roll, -lim), lim)
+        # the yaw of q: the present course in NED (fixed-wing attitude control turns by
+        # roll; the yaw only keeps the quaternion the aircraft's own attitude)
+        yaw = 0.0 if heading is None or not math.isfinite(heading) else float(
+            wrap_angle(0.5 * math.pi - heading))
+        q = [float(v) for v in Quaternion([roll, self.pitch(), yaw]).q]
+        self.sent += 1
+        return mav.MAVLink_set_attitude_target_message(
+            int(t * 1000.0) & 0xFFFFFFFF, *target, PX4_ATTITUDE_MASK, q, 0.0, 0.0, 0.0,
+            self.cfg.mavlink.offboard_thrust)
+
+
+Steering = HeadingSteering | AttitudeSteering | OffboardSteering
+
+
+def make_steering(cfg: Config, altitude: Altitude | None = None) -> Steering:
+    """The flavour's steering: OFFBOARD attitude on PX4, else the ``steering`` key's."""
+    if cfg.mavlink.flavour == "px4":
+        return OffboardSteering(cfg, altitude or (lambda: None))
     return AttitudeSteering(cfg) if cfg.mavlink.steering == "attitude" else HeadingSteering(cfg)
 
 

@@ -86,8 +86,11 @@ class MissionPath:
 
 
 def mission_path(items: Sequence[mav.MAVLink_mission_item_int_message],
-                 frame: LocalFrame) -> MissionPath | None:
-    """The NAV-with-position items (seq ≥ 1; item 0 is home) as local waypoints.
+                 frame: LocalFrame, first_seq: int = 1) -> MissionPath | None:
+    """The NAV-with-position items (seq ≥ ``first_seq``) as local waypoints.
+
+    ArduPilot's item 0 is home (``first_seq`` 1); PX4's mission has no home item, its
+    seq 0 is the first waypoint (``first_seq`` 0, companion/link/flavour.py).
 
     Items at lat = lon = 0 mean "here" to ArduPilot and have no fixed place: skipped, as
     are items outside the lat/lon range. DO_JUMP is not unrolled: while the autopilot
@@ -97,8 +100,8 @@ def mission_path(items: Sequence[mav.MAVLink_mission_item_int_message],
     pts: list[tuple[float, float]] = []
     seqs: list[int] = []
     for it in sorted(items, key=lambda m: m.seq):
-        if (it.seq < 1 or it.command not in POSITION_NAV_COMMANDS or (it.x == 0 and it.y == 0)
-                or not lat_lon_in_range(it.x, it.y)):
+        if (it.seq < first_seq or it.command not in POSITION_NAV_COMMANDS
+                or (it.x == 0 and it.y == 0) or not lat_lon_in_range(it.x, it.y)):
             continue
         pts.append(frame.to_local(deg_e7_to_deg(it.x), deg_e7_to_deg(it.y)))
         seqs.append(int(it.seq))
@@ -155,6 +158,7 @@ class EgoTracker:
         self.mission_id: int | None = None  # MISSION_CURRENT.mission_id where sent (newer)
         self.airspeed_mps: float | None = None
         self.alt_rel_m: float | None = None
+        self.climb_mps: float | None = None  # GLOBAL_POSITION_INT -vz (PX4 offboard pitch)
         self.rejected: dict[str, int] = {}
         self.reject_t: float = -math.inf  # when the gates last refused a fix
         self.reboots = 0
@@ -269,6 +273,7 @@ class EgoTracker:
             self.rejected["reanchored"] = self.rejected.get("reanchored", 0) + 1
         self._fix, self._candidate = fix, None
         self.alt_rel_m = msg.relative_alt / 1000.0
+        self.climb_mps = -msg.vz / 100.0
 
     def _consistent(self, a: _Fix, b: _Fix) -> bool:
         """``b`` is no farther from ``a`` than the faster of the two could fly, plus a margin."""

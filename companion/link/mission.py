@@ -15,6 +15,7 @@ socket, on the SITL's in-memory link, or in a unit test.
 from __future__ import annotations
 
 import struct
+from collections.abc import Callable
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
@@ -26,7 +27,8 @@ def expected_total(count: int) -> int:
 
     MAVLink's definition of the field excludes home when the autopilot stores it as item
     0, and ArduPilot does (``GCS_MAVLINK::send_mission_current``: ``num_commands() - 1``).
-    So a downloaded mission of N items (home included) is announced as N - 1.
+    So a downloaded mission of N items (home included) is announced as N - 1. PX4's
+    differs (no home item): companion/link/flavour.py.
     """
     return max(count - 1, 0)
 
@@ -45,8 +47,10 @@ def mission_item_key(item: mav.MAVLink_mission_item_int_message) -> tuple[object
 class MissionDownload:
     """One download at a time; ``items`` holds the last complete mission (or None)."""
 
-    def __init__(self, timeout_s: float = 1.0, retries: int = 5) -> None:
+    def __init__(self, timeout_s: float = 1.0, retries: int = 5,
+                 total: Callable[[int], int] = expected_total) -> None:
         self.timeout_s = timeout_s
+        self.total = total  # the autopilot's MISSION_CURRENT.total of N items (flavour)
         self.retries = retries
         self.items: list[mav.MAVLink_mission_item_int_message] | None = None
         self.completed = 0  # downloads finished (the caller rebuilds its path on a change)
@@ -81,7 +85,7 @@ class MissionDownload:
             return []
         kind = msg.get_type()
         if kind == "MISSION_COUNT" and self._count is None:
-            if self.announced is not None and expected_total(int(msg.count)) != self.announced:
+            if self.announced is not None and self.total(int(msg.count)) != self.announced:
                 self.count_mismatch += 1
                 return []
             self._count, self._tries = int(msg.count), 0

@@ -18,6 +18,10 @@ ArduPlane details kept on purpose (docs/mavlink_sitl.md lists the source of each
   dropped silently.
 - SET_POSITION_TARGET_GLOBAL_INT: altitude only, when POSITION_TARGET_TYPEMASK_Z_IGNORE is
   clear; lat/lon/velocities/yaw are ignored.
+
+What PX4 does differently (mode encoding, the commands it takes, SET_ATTITUDE_TARGET,
+the mission numbering, OFFBOARD's stream and loss rules) is the server's ``flavour``
+(sitl/mavsim/flavour.py); ArduPilot's is the default.
 """
 
 from __future__ import annotations
@@ -26,9 +30,9 @@ import math
 from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
-from pymavlink.quaternion import Quaternion
 
 from sitl.flight.aircraft import AircraftState
+from sitl.mavsim.flavour import ArduPilotFlavour, Flavour
 from sitl.mavsim.links import AUTOPILOT_COMPID, AUTOPILOT_SYSID, Channel
 from sitl.mavsim.mission_protocol import MissionServer
 from sitl.mavsim.param_protocol import ParamServer
@@ -85,11 +89,13 @@ def _cmd(msg: mav.MAVLink_message) -> Cmd:
 class MavlinkServer:
     """All channels of one vehicle. ``state`` (the flight sim's) is read, never written."""
 
-    def __init__(self, vehicle: PlaneVehicle, signing_key: bytes | None = None) -> None:
+    def __init__(self, vehicle: PlaneVehicle, signing_key: bytes | None = None,
+                 flavour: Flavour | None = None) -> None:
         self.vehicle = vehicle
+        self.flavour: Flavour = flavour or ArduPilotFlavour()
         self.signing = VehicleSigning(signing_key)
-        self.telemetry = TelemetryEncoder(vehicle)
-        self.missions = MissionServer(vehicle, self.telemetry)
+        self.telemetry = TelemetryEncoder(vehicle, self.flavour)
+        self.missions = MissionServer(vehicle, self.telemetry, self.flavour.seq_offset)
         self.params = ParamServer(vehicle.params)
         self.router = Router(AUTOPILOT_SYSID, AUTOPILOT_COMPID)
         self.channels: dict[str, Channel] = {}
@@ -122,7 +128,8 @@ class MavlinkServer:
             mav.MAV_CMD_NAV_LOITER_UNLIM: lambda ch, c, s: self.vehicle.set_mode(LOITER),
             mav.MAV_CMD_MISSION_START: self._mission_start,
             mav.MAV_CMD_DO_SET_MISSION_CURRENT: lambda ch, c, s: (
-                ACCEPTED if self.vehicle.set_current(int(c.p1)) else DENIED),
+                ACCEPTED if self.vehicle.set_current(int(c.p1) + self.flavour.seq_offset)
+                else DENIED),
             mav.MAV_CMD_SET_MESSAGE_INTERVAL: self._set_message_interval,
             mav.MAV_CMD_REQUEST_MESSAGE: self._request_message,
             mav.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: lambda ch, c, s: self._send_now(
@@ -171,6 +178,7 @@ class MavlinkServer:
                           or self.params.handle(ch, msg, channels)):
                     kind = msg.get_type()
                     self.unhandled[kind] = self.unhandled.get(kind, 0) + 1
+        self.flavour.step(self.vehicle, state.t_s)  # PX4: the offboard-loss failsafe
         self.missions.poll(channels, state.t_s)
         self.params.poll(channels)
         texts = self.vehicle.statustext
@@ -193,7 +201,8 @@ class MavlinkServer:
     def _on_command(self, ch: Channel, msg: mav.MAVLink_message, state: AircraftState) -> None:
         c = _cmd(msg)
         handler = self._commands.get(c.command)
-        if handler is None or (c.command in INT_ONLY and not c.is_int):
+        if handler is None or (c.command in INT_ONLY and not c.is_int) or (
+                not self.flavour.accepts(c.command)):
             result = UNSUPPORTED
         else:
             result = handler(ch, c, state)
@@ -206,26 +215,22 @@ class MavlinkServer:
         self._after_ack.clear()
 
     def _on_set_mode(self, ch: Channel, msg: mav.MAVLink_message, state: AircraftState) -> None:
-        result = self._set_mode_common(msg.base_mode, msg.custom_mode)
+        result = self._set_mode_common(
+            msg.base_mode, self.flavour.decode_custom_mode(msg.custom_mode), state.t_s)
         ch.send(mav.MAVLink_command_ack_message(mav.MAVLINK_MSG_ID_SET_MODE, result, 0, 0,
                                                 msg.get_srcSystem(), msg.get_srcComponent()))
 
     def _on_attitude_target(self, ch: Channel, msg: mav.MAVLink_message,
                             state: AircraftState) -> None:
-        mask = msg.type_mask ^ 0xFF  # ArduPlane inverts: set bits now mean "use"
-        att = mask & 0b1000_0111
-        every = att == 0b1000_0000
-        thrust = msg.thrust if mask & 0b0100_0000 else None
-        if not all(math.isfinite(v) for v in (*msg.q, msg.thrust)) or not any(msg.q):
+        if not self.flavour.attitude_target(self.vehicle, msg, state.t_s):
             self.rejected += 1  # a NaN/zero quaternion or thrust never reaches the aircraft
-            return
-        q = Quaternion(list(msg.q))
-        roll = q.euler[0] if (att & 0b1000_0001 or every) else None
-        pitch = q.euler[1] if (att & 0b1000_0010 or every) else None
-        self.vehicle.set_attitude_target(state.t_s, roll, pitch, thrust)
 
     def _on_position_target(self, ch: Channel, msg: mav.MAVLink_message,
                             state: AircraftState) -> None:
+        if not self.flavour.position_targets:
+            self.unhandled["SET_POSITION_TARGET_GLOBAL_INT"] = (
+                self.unhandled.get("SET_POSITION_TARGET_GLOBAL_INT", 0) + 1)  # PX4: not flown
+            return
         if self.vehicle.mode != GUIDED or msg.type_mask & Z_IGNORE:
             return
         self.vehicle.change_altitude(msg.coordinate_frame, msg.alt)
@@ -249,14 +254,18 @@ class MavlinkServer:
 
     # ---- commands ------------------------------------------------------------------------------
 
-    def _set_mode_common(self, base_mode: int, custom_mode: int) -> int:
-        """``GCS_MAVLINK::_set_mode_common``: only custom modes are understood."""
-        if int(base_mode) & mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
-            return self.vehicle.set_mode(int(custom_mode))
-        return DENIED
+    def _set_mode_common(self, base_mode: int, mode: int | None, t: float) -> int:
+        """``GCS_MAVLINK::_set_mode_common``: only custom modes are understood (``mode``:
+        the vehicle's, decoded by the flavour; None: a mode the flavour does not emulate)."""
+        if not int(base_mode) & mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            return DENIED
+        if mode is None:
+            return mav.MAV_RESULT_TEMPORARILY_REJECTED  # PX4: a mode it cannot enter
+        return self.flavour.set_mode(self.vehicle, mode, t)
 
     def _do_set_mode(self, ch: Channel, c: Cmd, state: AircraftState) -> int:
-        return self._set_mode_common(int(c.p1), int(c.p2))
+        return self._set_mode_common(int(c.p1), self.flavour.decode_mode(c.p2, c.p3),
+                                     state.t_s)
 
     def _arm_disarm(self, ch: Channel, c: Cmd, state: AircraftState) -> int:
         if c.p1 == 1.0:

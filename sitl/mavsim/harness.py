@@ -29,6 +29,7 @@ from sitl.flight.aircraft import Aircraft, AircraftState
 from sitl.flight.autopilot import LowLevelAutopilot
 from sitl.flight.params import ArduPlaneParams
 from sitl.flight.sim import FlightSim
+from sitl.mavsim.flavour import make_flavour
 from sitl.mavsim.flying import FlightControl
 from sitl.mavsim.gcs import MavlinkServer
 from sitl.mavsim.links import Channel, MemoryTransport, UdpTransport
@@ -55,7 +56,9 @@ class SitlConfig:
     (``sitl.flight.params``), e.g. ``{"GUIDED_P": 12000}``; one live set that the
     autopilot, the mode logic and the PARAM protocol share. ``signing_key``: 32 bytes, MAVLink 2
     signing on every channel from the start, as if stored by an earlier SETUP_SIGNING
-    (``sitl.mavsim.signing``).
+    (``sitl.mavsim.signing``). ``flavour``: ``ardupilot`` or ``px4`` (the same vehicle on
+    PX4's wire, sitl/mavsim/flavour.py) with ``px4_params`` (COM_OF_LOSS_T,
+    COM_OBL_RC_ACT) over PX4's defaults.
     """
 
     home: Home = DEFAULT_HOME
@@ -74,8 +77,11 @@ class SitlConfig:
     truth_rate_hz: float = 10.0
     params: Mapping[str, float] = field(default_factory=dict)
     signing_key: bytes | None = None
+    flavour: str = "ardupilot"
+    px4_params: Mapping[str, float] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
+        make_flavour(self.flavour, self.px4_params)  # unknown names and values fail here
         if self.signing_key is not None and len(self.signing_key) != KEY_LEN:
             raise ValueError(f"signing_key must be {KEY_LEN} bytes, got {len(self.signing_key)}")
         if self.initial_mode is not None and self.initial_mode not in EMULATED:
@@ -116,7 +122,8 @@ class Sitl:
             mode = AUTO if len(cfg.mission) > 1 else LOITER
         self.vehicle = PlaneVehicle(home=home, params=self.params, mode=mode,
                                     mission=list(cfg.mission), boot_s=cfg.boot_s)
-        self.server = MavlinkServer(self.vehicle, cfg.signing_key)
+        self.flavour = make_flavour(cfg.flavour, cfg.px4_params)
+        self.server = MavlinkServer(self.vehicle, cfg.signing_key, self.flavour)
         self.control = FlightControl(self.sim.autopilot)
         self.obstacles = obstacles_of(cfg.obstacles)
         self.truth = (TruthLog(cfg.truth_log, self.obstacles, cfg.truth_rate_hz)

@@ -7,6 +7,9 @@ cancelled after ``TIMEOUT_S`` (ArduPilot's 8 s). Download: MISSION_REQUEST_LIST 
 MISSION_COUNT, then MISSION_REQUEST_INT/MISSION_REQUEST → MISSION_ITEM_INT/MISSION_ITEM.
 Item 0 is home (ArduPilot's convention; MAVSDK relies on it). Clear: MISSION_CLEAR_ALL.
 
+PX4 (``seq_offset`` 1, sitl/mavsim/flavour.py) has no home item: wire seq k is the
+vehicle's item k + 1, the count leaves home out, and an upload is stored after home.
+
 Only plain missions are stored. Fence and rally lists are empty: a download gets
 MISSION_COUNT 0, an upload gets MISSION_ACK ``MAV_MISSION_UNSUPPORTED``; MISSION_TYPE_ALL
 on clear is accepted (it clears the mission).
@@ -19,7 +22,7 @@ from typing import TYPE_CHECKING
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from sitl.mavsim.missions import MissionItem, deg_e7
+from sitl.mavsim.missions import MissionItem, deg_e7, home_item
 
 if TYPE_CHECKING:
     from sitl.mavsim.links import Channel
@@ -59,9 +62,11 @@ def _to_item(msg: mav.MAVLink_message) -> MissionItem:
 class MissionServer:
     """Answers the mission protocol on any number of channels (one transfer per channel)."""
 
-    def __init__(self, vehicle: PlaneVehicle, telemetry: TelemetryEncoder) -> None:
+    def __init__(self, vehicle: PlaneVehicle, telemetry: TelemetryEncoder,
+                 seq_offset: int = 0) -> None:
         self.vehicle = vehicle
         self.telemetry = telemetry
+        self.offset = seq_offset  # 1: PX4, no home item on the wire
         self._uploads: dict[str, _Upload] = {}
 
     def handle(self, ch: Channel, msg: mav.MAVLink_message, t: float) -> bool:
@@ -73,7 +78,7 @@ class MissionServer:
         elif kind in ("MISSION_ITEM_INT", "MISSION_ITEM"):
             self._item(ch, msg, t, src)
         elif kind == "MISSION_REQUEST_LIST":
-            n = len(self.vehicle.mission) if _mission_type(msg) == MISSION else 0
+            n = len(self._download()) if _mission_type(msg) == MISSION else 0
             ch.send(mav.MAVLink_mission_count_message(*src, n, _mission_type(msg)))
         elif kind in ("MISSION_REQUEST_INT", "MISSION_REQUEST"):
             self._send_item(ch, msg, src)
@@ -84,7 +89,7 @@ class MissionServer:
                 self.vehicle.set_mission(self.vehicle.mission[:1])
             ch.send(mav.MAVLink_mission_ack_message(*src, mav.MAV_MISSION_ACCEPTED, mtype))
         elif kind == "MISSION_SET_CURRENT":
-            if self.vehicle.set_current(msg.seq):
+            if self.vehicle.set_current(msg.seq + self.offset):
                 ch.send(self.telemetry.mission_current())
             else:
                 self.vehicle.say(mav.MAV_SEVERITY_WARNING, f"Mission seq {msg.seq} invalid")
@@ -125,18 +130,21 @@ class MissionServer:
             ch.send(mav.MAVLink_mission_request_int_message(*src, len(up.items), MISSION))
             return
         del self._uploads[ch.name]
+        if self.offset:  # PX4 sends no home: the vehicle keeps its own as item 0
+            h = self.vehicle.home
+            up.items.insert(0, home_item(h.lat_deg, h.lon_deg, h.alt_amsl_m))
         self.vehicle.set_mission(up.items)
         ch.send(mav.MAVLink_mission_ack_message(*src, mav.MAV_MISSION_ACCEPTED, MISSION))
 
     def _send_item(self, ch: Channel, msg: mav.MAVLink_message, src: tuple[int, int]) -> None:
         mtype = _mission_type(msg)
-        items = self.vehicle.mission_for_download()
+        items = self._download()
         if mtype != MISSION or not 0 <= msg.seq < len(items):
             ch.send(mav.MAVLink_mission_ack_message(*src, mav.MAV_MISSION_INVALID_SEQUENCE,
                                                     mtype))
             return
         it = items[msg.seq]
-        current = 1 if msg.seq == self.vehicle.current_seq else 0
+        current = 1 if msg.seq + self.offset == self.vehicle.current_seq else 0
         if msg.get_type() == "MISSION_REQUEST":
             ch.send(mav.MAVLink_mission_item_message(
                 *src, msg.seq, it.frame, it.command, current, it.autocontinue, it.param1,
@@ -145,6 +153,10 @@ class MissionServer:
             ch.send(mav.MAVLink_mission_item_int_message(
                 *src, msg.seq, it.frame, it.command, current, it.autocontinue, it.param1,
                 it.param2, it.param3, it.param4, it.x, it.y, it.z, MISSION))
+
+    def _download(self) -> list[MissionItem]:
+        """The items as the wire numbers them (PX4: without home)."""
+        return self.vehicle.mission_for_download()[self.offset:]
 
     def poll(self, channels: dict[str, Channel], t: float) -> None:
         """Re-send stalled requests; cancel uploads that stay silent for ``TIMEOUT_S``."""

@@ -23,6 +23,7 @@ from sitl.mavsim.missions import deg_e7
 
 if TYPE_CHECKING:
     from sitl.flight.aircraft import AircraftState
+    from sitl.mavsim.flavour import Flavour
     from sitl.mavsim.plane import PlaneVehicle
 
 HEARTBEAT = mav.MAVLINK_MSG_ID_HEARTBEAT
@@ -115,8 +116,11 @@ def _cdeg(rad: float) -> int:
 class TelemetryEncoder:
     """Builds telemetry messages from the vehicle and its ``AircraftState``."""
 
-    def __init__(self, vehicle: PlaneVehicle) -> None:
+    def __init__(self, vehicle: PlaneVehicle, flavour: Flavour | None = None) -> None:
+        from sitl.mavsim.flavour import ArduPilotFlavour  # flavour imports plane: no cycle
+
         self.vehicle = vehicle
+        self.flavour: Flavour = flavour or ArduPilotFlavour()
         self.boot_t0 = 0.0  # sim time of the (last) boot: time_boot_ms counts from it
         self._cache_t = -1.0
         self._cache: dict[int, mav.MAVLink_message] = {}
@@ -152,8 +156,9 @@ class TelemetryEncoder:
 
     def heartbeat(self, state: AircraftState | None = None) -> mav.MAVLink_message:
         v = self.vehicle
+        f = self.flavour
         return mav.MAVLink_heartbeat_message(
-            mav.MAV_TYPE_FIXED_WING, mav.MAV_AUTOPILOT_ARDUPILOTMEGA, v.base_mode(), v.mode,
+            mav.MAV_TYPE_FIXED_WING, f.autopilot, v.base_mode(), f.encode_mode(v.mode),
             v.system_status(), 3)
 
     def _sys_status(self, state: AircraftState) -> mav.MAVLink_message:
@@ -194,10 +199,11 @@ class TelemetryEncoder:
         # GCS_MAVLINK::send_mission_current: total excludes home (num_commands() - 1, 0 when
         # nothing is stored), mission_state per GCS_MAVLINK::mission_state, mission_mode 1
         # while the mode needs the mission (Plane: AUTO, current_mode_requires_mission).
-        v = self.vehicle
+        # PX4 numbers without home and counts every item (the flavour).
+        v, f = self.vehicle, self.flavour
         return mav.MAVLink_mission_current_message(
-            v.current_seq, max(len(v.mission) - 1, 0), v.mission_state(),
-            1 if v.in_auto() else 0)
+            max(v.current_seq - f.seq_offset, 0), f.mission_total(len(v.mission)),
+            v.mission_state(), 1 if v.in_auto() else 0)
 
     def _home_position(self, state: AircraftState) -> mav.MAVLink_message | None:
         if not self.vehicle.home_set:
