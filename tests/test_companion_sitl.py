@@ -9,6 +9,7 @@ bus (sitl/inprocess.py; the radar of examples/layouts/tier2_radar.yaml: 120 m, 5
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import pytest
@@ -17,10 +18,12 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from companion.config import Config, parse_config
 from companion.geometry import G
-from companion.link.commands import AUTO, GUIDED, LOITER, ROLL_ONLY_MASK
+from companion.link.commands import AUTO, GUIDED, LOITER, PX4_ATTITUDE_MASK, ROLL_ONLY_MASK
+from companion.link.flavour import FLAVOURS
 from companion.measurement import Scan
 from sitl.fastsim.world import Circle
 from sitl.inprocess import Flight, north_mission
+from sitl.mavsim.plane import RTL
 from tests.conftest import LAYOUTS
 
 LAYOUT = LAYOUTS / "tier2_radar.yaml"
@@ -28,6 +31,9 @@ LAYOUT = LAYOUTS / "tier2_radar.yaml"
 MISSION = north_mission((200.0, 1000.0, 1400.0))
 OBSTACLE = Circle(0.0, 600.0, 10.0)  # x east, y north about home, on the 200 -> 1000 m leg
 FLIGHT_S = 80.0
+
+
+PX4 = {"flavour": "px4", "autopilot": "px4", "steering": "attitude"}
 
 
 def config(**mavlink: object) -> Config:
@@ -38,7 +44,9 @@ def config(**mavlink: object) -> Config:
 
 
 def _fly(cfg, seconds=FLIGHT_S, **kw):
-    with Flight(cfg, MISSION, (OBSTACLE,), **kw) as flight:
+    """The flight, the emulated autopilot of the config's flavour (``sitl_options``)."""
+    options = {"flavour": cfg.mavlink.flavour, **kw.pop("sitl_options", {})}
+    with Flight(cfg, MISSION, (OBSTACLE,), sitl_options=options, **kw) as flight:
         return flight.fly(seconds)
 
 
@@ -55,20 +63,38 @@ def _assert_nothing_non_finite(sent):
                 assert not (isinstance(x, float) and not math.isfinite(x)), (m, name)
 
 
-@pytest.mark.parametrize("steering", ["heading", "attitude"])
+def _set_modes(flight):
+    """Each DO_SET_MODE the companion sent, as (param2, param3)."""
+    return [(int(m.param2), int(m.param3)) for m in _commands(flight, mav.MAV_CMD_DO_SET_MODE)]
+
+
+@pytest.mark.parametrize(("flavour", "steering"), [("ardupilot", "heading"),
+                                                   ("ardupilot", "attitude"),
+                                                   ("px4", "attitude")])
 @pytest.mark.slow
-def test_avoids_the_obstacle_then_hands_back_and_reaches_the_next_waypoint(steering):
-    cfg = config(steering=steering)
+def test_avoids_the_obstacle_then_hands_back_and_reaches_the_next_waypoint(flavour, steering):
+    """The same encounter on both autopilots: engage (GUIDED / OFFBOARD), steer round the
+    obstacle, hand back to the mission (AUTO / AUTO.MISSION), which goes on."""
+    cfg = config(**PX4) if flavour == "px4" else config(steering=steering)
     flight = _fly(cfg)
-    modes = [m for _, m in flight.modes]
+    modes = [m for _, m in flight.modes]  # the emulated vehicle's modes, either flavour
     assert modes[:3] == [AUTO, GUIDED, AUTO], flight.modes
     assert flight.min_clearance_m > cfg.avoidance.r_s_m
     assert flight.sitl.vehicle.current_seq == 3  # waypoint 2 (north 1000 m) was reached
     sent = flight.sent()
     _assert_nothing_non_finite(sent)
-    set_modes = [int(m.param2) for m in _commands(flight, mav.MAV_CMD_DO_SET_MODE)]
-    assert set_modes == [GUIDED, AUTO]
-    if steering == "heading":
+    fl = FLAVOURS[flavour]
+    expected = [fl.set_mode_message((1, 1), m) for m in (fl.steer, fl.auto)]
+    assert _set_modes(flight) == [(int(m.param2), int(m.param3)) for m in expected]
+    assert (flavour == "px4") == (_set_modes(flight) == [(6, 0), (4, 4)])  # PX4 main/sub
+    heartbeat = flight.client.latest["HEARTBEAT"]
+    assert heartbeat.autopilot == fl.autopilot and heartbeat.custom_mode == fl.auto
+    if flavour == "px4":
+        atts = [m for m in sent if m.get_type() == "SET_ATTITUDE_TARGET"]
+        assert atts and all(m.type_mask == PX4_ATTITUDE_MASK and 0.0 < m.thrust <= 1.0
+                            for m in atts)
+        assert flight.sitl.flavour.failsafes == 0  # the stream never lapsed in OFFBOARD
+    elif steering == "heading":
         heads = _commands(flight, mav.MAV_CMD_GUIDED_CHANGE_HEADING)
         assert heads and all(m.get_type() == "COMMAND_INT" for m in heads)
         assert all(0.0 <= m.param2 < 360.0 and m.param1 == 0 for m in heads)
@@ -200,3 +226,51 @@ def test_a_pilot_mode_change_wins_and_the_companion_stops_steering():
             and getattr(m, "command", None) != mav.MAV_CMD_SET_MESSAGE_INTERVAL]
     assert late == []  # no steering, no mode change: the aircraft stays in the pilot's LOITER
     assert flight.sitl.vehicle.mode == LOITER
+
+
+def _attitude_times(flight, until=math.inf):
+    return [t for t, m in flight.outbox if m.get_type() == "SET_ATTITUDE_TARGET" and t <= until]
+
+
+@pytest.mark.slow
+def test_px4_setpoints_stream_before_offboard_is_requested_and_until_the_mission_is_back():
+    """PX4 refuses OFFBOARD without a fresh setpoint (offboardCheck.cpp): the stream runs
+    ``offboard_prestream_s`` before the request, at the guidance rate (> 2 Hz), and does
+    not lapse until AUTO.MISSION is confirmed again."""
+    cfg = config(**PX4)
+    flight = _fly(cfg)
+    requests = [t for t, m in flight.outbox if m.get_type() == "COMMAND_LONG"
+                and m.command == mav.MAV_CMD_DO_SET_MODE]
+    assert len(requests) == 2  # OFFBOARD accepted at once, then AUTO.MISSION
+    offboard_t, auto_t = requests
+    atts = _attitude_times(flight)
+    assert atts[0] <= offboard_t - cfg.mavlink.offboard_prestream_s + 1e-6
+    back = next(t for t, m in flight.modes if m == AUTO and t > auto_t)
+    during = [t for t in atts if atts[0] <= t <= back]
+    assert max(b - a for a, b in itertools.pairwise(during)) < 0.5  # > 2 Hz
+    assert flight.core.health(flight.sitl.t_s)["refusals"] == {}
+
+
+@pytest.mark.parametrize(("act", "mode"), [(0, LOITER), (3, RTL)])
+@pytest.mark.slow
+def test_px4_offboard_loss_flies_com_obl_rc_act_after_com_of_loss_t(act, mode):
+    """The companion's link dies while steering in OFFBOARD: after COM_OF_LOSS_T without a
+    setpoint PX4 flies COM_OBL_RC_ACT (0 Position: no RC here, so Hold), and the core,
+    seeing a mode it did not ask for, stops and declines the encounter."""
+    cfg = config(**PX4, hand_back_s=30.0)
+    loss_t = 1.0  # COM_OF_LOSS_T's default (commander_params.c)
+    options = {"flavour": "px4", "px4_params": {"COM_OBL_RC_ACT": act}}
+    with Flight(cfg, MISSION, (OBSTACLE,), sitl_options=options) as flight:
+        for _ in range(round(60.0 * cfg.mavlink.guidance_rate_hz)):
+            flight.tick()
+            if flight.core.phase.value == "engaged":
+                break
+        flight.fly(1.0)
+        flight.tap.cut = True  # nothing the companion writes arrives any more
+        cut = flight.sitl.t_s
+        flight.fly(4.0)
+    last = max(_attitude_times(flight, cut))
+    failsafe_t = flight.sitl.flavour.failsafe_t
+    assert len(failsafe_t) == 1 and loss_t < failsafe_t[0] - last <= loss_t + 0.1
+    assert [m for _, m in flight.modes] == [AUTO, GUIDED, mode]
+    assert flight.core.counts["overridden"] == 1 and flight.core.phase.value == "monitor"
