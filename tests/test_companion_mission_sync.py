@@ -9,10 +9,14 @@ autopilot that answers exactly as ArduPilot does and count what the companion as
 
 from __future__ import annotations
 
+import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from companion.core import CompanionCore
-from companion.link.mission import expected_total
+from companion.link.ego import mission_path
+from companion.link.flavour import ARDUPILOT, NO_MISSION_TOTAL, PX4
+from companion.link.frames import LocalFrame
+from companion.link.mission import MissionDownload, expected_total
 from tests.companion_helpers import CFG, ArduPilotLike, engaging, fly, items, msg
 
 
@@ -142,3 +146,33 @@ def test_a_count_of_65535_does_not_stall_the_companion():
     ap.answer = real
     fly(ap, core, 10.0, 40.0)
     assert core.path is not None
+
+
+def _count(n: int) -> mav.MAVLink_message:
+    return msg(mav.MAVLink_mission_count_message(1, 191, n, mav.MAV_MISSION_TYPE_MISSION))
+
+
+@pytest.mark.parametrize(("flavour", "announced", "count", "taken"), [
+    (ARDUPILOT, 2, 3, True),  # home + 2 waypoints, announced without home
+    (ARDUPILOT, 3, 3, False),
+    (PX4, 3, 3, True),  # PX4 has no home item: total is the count (mavlink_mission.cpp)
+    (PX4, 2, 3, False),  # ... so ArduPilot's rule would refuse PX4's real answer
+    (PX4, NO_MISSION_TOTAL, 0, True),  # no mission: UINT16_MAX
+    (ARDUPILOT, NO_MISSION_TOTAL, 0, False),
+])
+def test_each_flavour_checks_the_count_against_its_own_mission_current_rule(
+        flavour, announced, count, taken):
+    download = MissionDownload(total=flavour.expected_total)
+    download.announced = announced
+    download.start((1, 1), 0.0)
+    download.on_message(_count(count), 0.1)
+    assert (download.count_mismatch == 0) == taken
+    assert (count == 0 and taken) == (download.items == [])  # an empty mission completes
+
+
+def test_a_px4_mission_path_starts_at_seq_0():
+    """PX4's seq 0 is the first waypoint, ArduPilot's is home (companion/link/flavour.py)."""
+    its = items((300.0, 600.0))
+    frame = LocalFrame.from_deg_e7(its[0].x, its[0].y)
+    assert mission_path(its, frame, ARDUPILOT.first_seq).seqs == (1, 2)
+    assert mission_path(its, frame, PX4.first_seq).seqs == (0, 1, 2)
