@@ -82,6 +82,11 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="power on in INITIALISING for S seconds, then INITIAL_MODE")
     p.add_argument("--param", type=_param, action="append", default=[], metavar="NAME=VALUE",
                    help="ArduPlane parameter, e.g. GUIDED_P=12000 (repeatable)")
+    p.add_argument("--flavour", choices=("ardupilot", "px4"), default="ardupilot",
+                   help="the autopilot on the wire: ArduPlane, or PX4 (sitl/mavsim/flavour.py)")
+    p.add_argument("--px4-param", type=_param, action="append", default=[],
+                   metavar="NAME=VALUE", help="with --flavour px4: COM_OF_LOSS_T=1.0, "
+                   "COM_OBL_RC_ACT=5 (repeatable)")
     p.add_argument("--signing-key", metavar="FILE",
                    help="MAVLink 2 signing key file (raw, hex or passphrase)")
     p.set_defaults(func=run)
@@ -117,7 +122,8 @@ def run(args: argparse.Namespace) -> int:
         config = SitlConfig(mission=mission, obstacles=tuple(args.obstacle),
                             initial_mode=MODES_BY_NAME[args.mode] if args.mode else None,
                             truth_log=args.truth_log, boot_s=args.boot, params=dict(args.param),
-                            signing_key=key)
+                            signing_key=key, flavour=args.flavour,
+                            px4_params=dict(args.px4_param))
     except (ParamError, ValueError) as exc:
         print(f"sitl autopilot: {exc}", file=sys.stderr)
         return 2

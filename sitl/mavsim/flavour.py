@@ -243,7 +243,8 @@ Flavour = ArduPilotFlavour | Px4Flavour
 def make_flavour(name: str, params: Mapping[str, float] | None = None) -> Flavour:
     if name == "ardupilot":
         if params:
-            raise ValueError("autopilot parameters of the ardupilot flavour go in 'params'")
+            raise ValueError(f"PX4 parameters {sorted(params)} need the px4 flavour "
+                             "(ArduPlane parameters: params, --param)")
         return ArduPilotFlavour()
     if name == "px4":
         return Px4Flavour(dict(params or {}))
