@@ -230,10 +230,13 @@ class CompanionCore:
         self.plausibility.put(m, t)
 
     def _altitude(self) -> tuple[float, float] | None:
-        """(height above home m, climb m/s) of the latest accepted fix, if any."""
+        """(height above home m, climb m/s) of a fresh accepted fix, else None (PX4's
+        altitude hold then sends the trim pitch rather than steer on stale numbers)."""
         e = self.ego
-        return None if e.alt_rel_m is None or e.climb_mps is None else (e.alt_rel_m,
-                                                                          e.climb_mps)
+        if (e.alt_rel_m is None or e.climb_mps is None
+                or e.position_age(self._last_step_t or 0.0) > self.cfg.mavlink.ego_timeout_s):
+            return None
+        return e.alt_rel_m, e.climb_mps
 
     def _missing_params(self) -> list[str]:
         if not self.fl.heading_params:

@@ -539,7 +539,8 @@ class Flight:
     callables of the sim time run at every autopilot tick before the MAVLink and the
     devices move; ``tap.cut`` loses what the companion writes. ``truth_log``: the SITL's
     JSON-lines truth log.
-    ``sitl_options``: further ``SitlConfig`` fields (e.g. the start heading and airspeed).
+    ``sitl_options``: further ``SitlConfig`` fields (e.g. the start heading and airspeed);
+    the emulated autopilot's ``flavour`` is the config's ``mavlink.flavour`` unless given.
     """
 
     cfg: Config
@@ -559,8 +560,9 @@ class Flight:
     hooks: list[Callable[[float], None]] = field(default_factory=list)
 
     def __post_init__(self) -> None:
+        options = {"flavour": self.cfg.mavlink.flavour, **self.sitl_options}  # PX4 too
         self.sitl = Sitl(SitlConfig(mission=self.mission, obstacles=self.obstacles,
-                                    truth_log=self.truth_log, **self.sitl_options))
+                                    truth_log=self.truth_log, **options))
         self.client = self.sitl.connect("companion")
         self.tap = Tap(self.client.transport)
         mc = self.cfg.mavlink

@@ -44,9 +44,8 @@ def config(**mavlink: object) -> Config:
 
 
 def _fly(cfg, seconds=FLIGHT_S, **kw):
-    """The flight, the emulated autopilot of the config's flavour (``sitl_options``)."""
-    options = {"flavour": cfg.mavlink.flavour, **kw.pop("sitl_options", {})}
-    with Flight(cfg, MISSION, (OBSTACLE,), sitl_options=options, **kw) as flight:
+    """The flight; the emulated autopilot is of the config's flavour (``Flight``)."""
+    with Flight(cfg, MISSION, (OBSTACLE,), **kw) as flight:
         return flight.fly(seconds)
 
 
@@ -259,7 +258,7 @@ def test_px4_offboard_loss_flies_com_obl_rc_act_after_com_of_loss_t(act, mode):
     seeing a mode it did not ask for, stops and declines the encounter."""
     cfg = config(**PX4, hand_back_s=30.0)
     loss_t = 1.0  # COM_OF_LOSS_T's default (commander_params.c)
-    options = {"flavour": "px4", "px4_params": {"COM_OBL_RC_ACT": act}}
+    options = {"px4_params": {"COM_OBL_RC_ACT": act}}
     with Flight(cfg, MISSION, (OBSTACLE,), sitl_options=options) as flight:
         for _ in range(round(60.0 * cfg.mavlink.guidance_rate_hz)):
             flight.tick()
