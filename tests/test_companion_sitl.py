@@ -4,7 +4,10 @@ A straight AUTO mission due north with a 10 m-radius obstacle on the second leg.
 sees only MAVLink (telemetry in, commands out, real bytes on the harness's in-memory link)
 and what its real T79Driver decodes from the T-79 emulator's CAN frames on an in-memory
 bus (sitl/inprocess.py; the radar of examples/layouts/tier2_radar.yaml: 120 m, 50°,
-20 Hz). Each flight is ~60-80 s of JSBSim flight in a few seconds of wall time.
+20 Hz). Each flight is ~60-80 s of JSBSim flight in a few seconds of wall time. The key
+encounters are flown against both flavours of the emulated autopilot (ArduPlane GUIDED,
+PX4 OFFBOARD: sitl/mavsim/flavour.py), with the PX4-only rules (the setpoint stream
+before and through OFFBOARD, offboard loss) tested at the end.
 """
 
 from __future__ import annotations
@@ -154,22 +157,36 @@ class _Void:
         pass
 
 
+def _flavour_config(flavour, **mavlink):
+    return config(**PX4, **mavlink) if flavour == "px4" else config(**mavlink)
+
+
+def _auto_requests(flight, flavour):
+    auto = FLAVOURS[flavour].set_mode_message((1, 1), FLAVOURS[flavour].auto)
+    return [t for t, m in flight.outbox if m.get_type() == "COMMAND_LONG"
+            and m.command == mav.MAV_CMD_DO_SET_MODE
+            and (m.param2, m.param3) == (auto.param2, auto.param3)]
+
+
+@pytest.mark.parametrize("flavour", ["ardupilot", "px4"])
 @pytest.mark.slow
-def test_hand_back_comes_hand_back_s_after_the_last_threat():
-    cfg = config(hand_back_s=4.0)
+def test_hand_back_comes_hand_back_s_after_the_last_threat(flavour):
+    cfg = _flavour_config(flavour, hand_back_s=4.0)
     flight = _fly(cfg)
     last_threat = max(t for t, threat, phase in flight.steps if threat and phase == "engaged")
-    auto_t = [t for t, m in flight.outbox if m.get_type() == "COMMAND_LONG"
-              and m.command == mav.MAV_CMD_DO_SET_MODE and int(m.param2) == AUTO]
+    auto_t = _auto_requests(flight, flavour)
     period = 1.0 / cfg.mavlink.guidance_rate_hz
     assert len(auto_t) == 1
     # calm from the first step without a threat: one period after the last threat
     assert 4.0 < auto_t[0] - last_threat <= 4.0 + period + 1e-6
 
 
+@pytest.mark.parametrize("flavour", ["ardupilot", "px4"])
 @pytest.mark.slow
-def test_lost_position_stream_hands_back_to_auto_at_once():
-    cfg = config(hand_back_s=30.0)  # only the failsafe can hand back within the flight
+def test_lost_position_stream_hands_back_to_auto_at_once(flavour):
+    """PX4: the setpoint stream goes on, wings level at the trim pitch, until AUTO.MISSION
+    is back, so no offboard-loss failsafe is flown instead of the mission."""
+    cfg = _flavour_config(flavour, hand_back_s=30.0)  # only the failsafe can hand back
     state = {"engaged_t": None}
 
     def hide(msg, t):
@@ -188,6 +205,8 @@ def test_lost_position_stream_hands_back_to_auto_at_once():
     assert back - (state["engaged_t"] + 0.5) <= timeout + 0.3
     health = flight.core.health(flight.sitl.t_s)
     assert health["failsafe_hand_backs"] == 1 and "no ego state" in health["failsafe"]
+    if flavour == "px4":
+        assert flight.sitl.flavour.failsafes == 0
 
 
 @pytest.mark.slow
@@ -273,3 +292,31 @@ def test_px4_offboard_loss_flies_com_obl_rc_act_after_com_of_loss_t(act, mode):
     assert len(failsafe_t) == 1 and loss_t < failsafe_t[0] - last <= loss_t + 0.1
     assert [m for _, m in flight.modes] == [AUTO, GUIDED, mode]
     assert flight.core.counts["overridden"] == 1 and flight.core.phase.value == "monitor"
+
+
+@pytest.mark.slow
+def test_px4_a_lost_hand_back_request_keeps_the_stream_until_auto_is_back():
+    """The first AUTO.MISSION request is lost on the link: the companion re-sends it after
+    ``ack_timeout_s`` (longer than COM_OF_LOSS_T here) and streams wings level meanwhile,
+    so PX4 never flies its offboard-loss failsafe and the mission resumes."""
+    cfg = config(**PX4, ack_timeout_s=2.0)
+    with Flight(cfg, MISSION, (OBSTACLE,)) as flight:
+        send, lost = flight.link.send, []
+
+        def lossy(msg, *args, **kwargs):
+            if (msg.get_type() == "COMMAND_LONG" and msg.command == mav.MAV_CMD_DO_SET_MODE
+                    and int(msg.param2) == 4 and not lost):
+                lost.append(flight.sitl.t_s)
+                return None
+            return send(msg, *args, **kwargs)
+
+        flight.link.send = lossy
+        flight.fly(FLIGHT_S)
+    assert len(lost) == 1 and len(_auto_requests(flight, "px4")) == 2
+    assert flight.sitl.flavour.failsafes == 0
+    assert [m for _, m in flight.modes][:3] == [AUTO, GUIDED, AUTO]
+    back = next(t for t, m in flight.modes if m == AUTO and t > lost[0])
+    assert back - lost[0] >= cfg.mavlink.ack_timeout_s  # OFFBOARD all along, on the stream
+    atts = [t for t in _attitude_times(flight) if lost[0] <= t <= back]
+    assert max(b - a for a, b in itertools.pairwise(atts)) < 0.5
+    assert flight.sitl.vehicle.current_seq == 3
