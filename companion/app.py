@@ -23,7 +23,9 @@ decision; this module only owns time, I/O and scheduling:
   ``HEALTH_PERIOD_S``. The JSON is strict (RFC 8259): a non-finite number (a sensor never
   seen: age inf) is written null, so any JSON parser reads the line.
 
-``companion run --config FILE`` runs it until SIGINT/SIGTERM.
+``companion run --config FILE`` runs it until SIGINT/SIGTERM; with ``--log-dir DIR`` a
+``companion.logs.recorder.Recorder`` hears every message in and out and each step
+(``--capture``: the drivers' raw traffic too), docs/logs.md.
 """
 
 from __future__ import annotations
@@ -38,6 +40,7 @@ import os
 import signal
 import time
 from collections.abc import Hashable
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -55,6 +58,7 @@ from companion.core import CompanionCore, check_supported
 from companion.drivers.base import BACKENDS, SensorDriver, lookup, snapshot
 from companion.errors import DriverConfigError
 from companion.link.transport import MavlinkLink, parse_endpoint
+from companion.logs.recorder import Recorder, attach_capture, run_directory
 from companion.sensor_inbox import UnknownSensorError
 
 log = logging.getLogger("companion")
@@ -201,6 +205,7 @@ class CompanionApp:
         self.overruns = 0
         self.timing = LoopTiming()
         self.link: MavlinkLink | None = None
+        self.recorder: Recorder | None = None  # --log-dir: told every message and step
         self._stopping = asyncio.Event()
         self._logged_loop: tuple[tuple[tuple[str, float], ...], bool] | None = None
 
@@ -230,9 +235,15 @@ class CompanionApp:
         mc = self.cfg.mavlink
         link = self.link = link or MavlinkLink.from_config(mc, self._is_autopilot)
 
+        rec = self.recorder
+
         def deliver(msg: mav.MAVLink_message, t: float) -> None:
+            if rec is not None:
+                rec.received(msg, t)
             for reply in self.core.on_message(msg, t):
                 link.send(reply)
+                if rec is not None:
+                    rec.sent(reply, t)
 
         link.start(loop, deliver)
         tasks = [asyncio.create_task(_run_driver(n, s, self.core, loop), name=n)
@@ -247,6 +258,10 @@ class CompanionApp:
                 self.timing.tick(now, time.perf_counter() - started)
                 for msg in msgs:
                     link.send(msg)
+                    if rec is not None:
+                        rec.sent(msg, now)
+                if rec is not None:
+                    rec.step(now)
                 self._log_heading_loop()
                 if now >= next_health:
                     next_health = now + HEALTH_PERIOD_S
@@ -304,17 +319,41 @@ def _run(args: argparse.Namespace) -> int:
 
     async def main() -> None:
         app = CompanionApp(cfg)
+        if args.log_dir is not None:
+            app.recorder = start_recorder(app, args.log_dir, args.config, args.capture)
         loop = asyncio.get_running_loop()
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.add_signal_handler(sig, app.stop)
-        await app.run()
+        try:
+            await app.run()
+        finally:
+            if app.recorder is not None:
+                app.recorder.close()
 
     asyncio.run(main())
     return 0
+
+
+def start_recorder(app: CompanionApp, log_dir: str, config_path: str,
+                   capture: bool) -> Recorder:
+    """The run's ``Recorder`` in a new directory under ``log_dir``, each driver's raw
+    capture attached when ``capture`` (docs/logs.md)."""
+    text = Path(config_path).read_text(encoding="utf-8")
+    rec = Recorder(run_directory(log_dir), app.core, text, capture=capture)
+    for name, driver in app.drivers.items():
+        writer = rec.capture_writer(name)
+        if writer is not None and not attach_capture(driver, writer):
+            log.warning("driver %s cannot record a raw capture", name)
+    log.info("logging to %s", rec.dir)
+    return rec
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add ``run`` to the ``companion`` command."""
     parser = subparsers.add_parser("run", help="run the companion on the aircraft")
     parser.add_argument("--config", required=True, help="the YAML config (docs/configuration.md)")
+    parser.add_argument("--log-dir", help="write the flight's logs (tlog, steps, tracks, "
+                        "decisions) into a new directory under this one (docs/logs.md)")
+    parser.add_argument("--capture", action="store_true",
+                        help="with --log-dir: also each driver's raw traffic (for replay)")
     parser.set_defaults(func=_run)

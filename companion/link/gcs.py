@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -74,8 +74,12 @@ class TextQueue:
     _tokens: float = 0.0
     _t: float | None = None
     _unreported: int = 0
+    # every text posted, before rate limit and coalescing (the decision log, companion/logs)
+    listener: Callable[[int, str], None] | None = None
 
     def post(self, severity: int, text: str) -> None:
+        if self.listener is not None:
+            self.listener(severity, text)
         item = (severity, clip_text(text))
         if item in self._pending:
             self.coalesced += 1

@@ -1,0 +1,133 @@
+"""``companion replay``: a recorded flight flown again through ``CompanionCore``.
+
+The slow test records a tier-3 flight (the deployed ``companion run --log-dir --capture``
+with its LW20/C driver on a pty against ``sitl autopilot``, as tests/test_companion_tier3.py
+flies it), replays it as fast as possible and checks that the replay decides what the
+flight decided (engage and hand-back within one guidance step) and tracks what it
+tracked. The fast tests cover the refusals and the timeline's pieces.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+from pathlib import Path
+
+import pytest
+
+from companion.cli import main
+from companion.logs.recorder import CAPTURES, META, TLOG, run_directory
+from companion.logs.tables import read_table
+from companion.replay import compare_decisions, find_run, load_recording
+from tests.test_companion_tier3 import (
+    BIN,
+    EXAMPLES,
+    FLIGHT_TIMEOUT_S,
+    OBSTACLE,
+    REPO,
+    START_TIMEOUT_S,
+    _config,
+    _free_udp_port,
+    _process,
+    _wait,
+    stop,
+)
+
+PAST_OBSTACLE_NORTH_M = 560.0  # well past the obstacle (300 m) and the hand-back
+
+
+def _last_north(truth: Path) -> float:
+    lines = truth.read_text().split("\n")[:-1] if truth.exists() else []
+    return json.loads(lines[-1])["vehicle"]["north_m"] if lines else -math.inf
+
+
+@pytest.mark.slow
+def test_a_recorded_tier3_flight_replays_to_the_same_decisions_and_tracks(tmp_path):
+    companion_port, gcs_port = _free_udp_port(), _free_udp_port()
+    pty = tmp_path / "ttyLW20"
+    cfg_path, cfg = _config(tmp_path, companion_port, pty)
+    truth, logs = tmp_path / "truth.jsonl", tmp_path / "logs"
+    comp_log, sitl_log = tmp_path / "companion.log", tmp_path / "sitl.log"
+    with _process([str(BIN / "companion"), "run", "--config", str(cfg_path),
+                   "--log-dir", str(logs), "--capture"], comp_log) as comp:
+        procs = {"companion": (comp, comp_log)}
+        _wait(lambda: "health" in comp_log.read_text(), START_TIMEOUT_S, procs, "the companion")
+        with _process([str(BIN / "sitl"), "autopilot",
+                       "--mission", str(EXAMPLES / "north.waypoints"),
+                       "--companion", f"udp:127.0.0.1:{companion_port}",
+                       "--gcs", f"udp:127.0.0.1:{gcs_port}", "--obstacle", OBSTACLE,
+                       "--truth-log", str(truth), "--lw20-pty", str(pty),
+                       "--layout", str(cfg_path)], sitl_log) as sitl:
+            procs["sitl"] = (sitl, sitl_log)
+            _wait(lambda: _last_north(truth) > PAST_OBSTACLE_NORTH_M,
+                  START_TIMEOUT_S + FLIGHT_TIMEOUT_S, procs, "the flight past the obstacle")
+            assert stop(comp) == 0, comp_log.read_text()[-3000:]
+
+    run = find_run(logs)
+    recorded = read_table(run / "decisions.csv")
+    events = [r["event"] for r in recorded]
+    assert events.count("engage") == 1 and events.count("hand_back") == 1, recorded
+    assert (run / CAPTURES / "lw20.jsonl").stat().st_size > 0
+
+    out = tmp_path / "replay"
+    done = subprocess.run([str(BIN / "companion"), "replay", str(logs), "--out", str(out)],
+                          cwd=REPO, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert "decisions reproduced" in done.stdout
+
+    period = 1.0 / cfg.mavlink.guidance_rate_hz
+    rec = load_recording(run)
+    again = [(float(r["t_s"]), r["event"]) for r in read_table(out / "decisions.csv")
+             if r["event"] in ("engage", "hand_back")]
+    flown = [(t, e) for t, e in rec.decisions if e in ("engage", "hand_back")]
+    assert [e for _, e in again] == [e for _, e in flown] == ["engage", "hand_back"]
+    assert all(abs(ta - tb) <= period + 1e-6 for (ta, _), (tb, _) in zip(flown, again,
+                                                                          strict=True))
+    # the same tracks: the same rows at the same steps, the same positions to 1 mm (the
+    # tlog keeps arrival times to 4 µs: the ego extrapolation moves by < 0.1 mm)
+    flown_tracks = {(r["t_s"], r["track_id"]): r for r in read_table(run / "tracks.csv")}
+    again_tracks = {(r["t_s"], r["track_id"]): r for r in read_table(out / "tracks.csv")}
+    assert flown_tracks and flown_tracks.keys() == again_tracks.keys()
+    for k, a in flown_tracks.items():
+        b = again_tracks[k]
+        assert a["sensors"] == b["sensors"] == "lw20"
+        assert math.hypot(float(a["x_m"]) - float(b["x_m"]),
+                          float(a["y_m"]) - float(b["y_m"])) < 1e-3, (a, b)
+    # the tlog is pymavlink's: mavlogdump reads it
+    dump = subprocess.run([str(BIN / "mavlogdump.py"), "--types", "HEARTBEAT",
+                           str(run / TLOG)], capture_output=True, text=True, timeout=120)
+    assert dump.returncode == 0 and dump.stdout.count("HEARTBEAT") > 20, dump.stderr
+
+
+def test_bad_directories_are_one_line_and_exit_2(tmp_path, capsys):
+    cases = {"missing": tmp_path / "nope", "empty": tmp_path / "empty"}
+    cases["empty"].mkdir()
+    no_tlog = run_directory(tmp_path / "logs")
+    (no_tlog / META).write_text(json.dumps({"unix_offset_s": 0.0}))
+    cases["no tlog"] = no_tlog
+    for name, path in cases.items():
+        assert main(["replay", str(path)]) == 2, name
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and err.startswith("companion replay: error: "), err
+        assert str(path) in err
+
+
+def test_the_newest_run_of_a_log_dir_is_replayed(tmp_path):
+    from datetime import UTC, datetime
+
+    first = run_directory(tmp_path, datetime(2026, 1, 1, tzinfo=UTC))
+    second = run_directory(tmp_path, datetime(2026, 1, 2, tzinfo=UTC))
+    taken = run_directory(tmp_path, datetime(2026, 1, 2, tzinfo=UTC))
+    for d in (first, second, taken):
+        (d / META).write_text("{}")
+    assert taken != second and taken.name.startswith(second.name)
+    assert find_run(tmp_path) == taken
+    assert find_run(first) == first
+
+
+def test_decisions_compare_by_sequence_then_by_time():
+    flown = [(10.0, "engage"), (20.0, "hand_back")]
+    assert compare_decisions(flown, [(10.05, "engage"), (19.95, "hand_back")], 0.1) == []
+    assert compare_decisions(flown, [(10.3, "engage"), (20.0, "hand_back")], 0.1)
+    assert compare_decisions(flown, [(10.0, "engage")], 0.1)
