@@ -58,6 +58,7 @@ from companion.core import CompanionCore, check_supported
 from companion.drivers.base import BACKENDS, SensorDriver, lookup, snapshot
 from companion.errors import DriverConfigError
 from companion.link.transport import MavlinkLink, parse_endpoint
+from companion.logs import RecordingError
 from companion.logs.recorder import Recorder, attach_capture, run_directory
 from companion.sensor_inbox import UnknownSensorError
 
@@ -311,6 +312,8 @@ def missing_serial_ports(cfg: Config) -> list[tuple[str, str]]:
 def _run(args: argparse.Namespace) -> int:
     """``companion run``: a bad config raises ``ConfigError`` (one line, ``companion.cli``)."""
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(message)s")
+    if args.capture and args.log_dir is None:
+        raise RecordingError("--capture records into the run's log directory: give --log-dir")
     cfg = load_config(args.config)
     check_supported(cfg)
     build_drivers(cfg)  # transport errors fail here, before anything is opened

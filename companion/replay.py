@@ -135,7 +135,7 @@ def recorded_decisions(run: Path) -> list[tuple[float, str]]:
 
 # ---------------------------------------------------------------------------- decoding
 
-def _replay_twin(driver: SensorDriver, records: list[CaptureRecord]) -> list[Measurement]:
+def decode_capture(driver: SensorDriver, records: list[CaptureRecord]) -> list[Measurement]:
     """Every measurement ``driver``'s twin decodes from ``records`` (same class, same
     settings, the capture as its link and clock)."""
     from companion.drivers.can_replay import ReplayBus
@@ -175,7 +175,7 @@ def decoded_measurements(rec: Recording) -> list[Measurement]:
 
     out: list[Measurement] = []
     for name, driver in build_drivers(rec.cfg).items():
-        out += _replay_twin(driver, rec.captures[name])
+        out += decode_capture(driver, rec.captures[name])
     return out
 
 

@@ -19,7 +19,8 @@ import pytest
 from companion.cli import main
 from companion.logs.recorder import CAPTURES, META, TLOG, run_directory
 from companion.logs.tables import read_table
-from companion.replay import compare_decisions, find_run, load_recording
+from companion.replay import compare_decisions, find_run, load_recording, replay
+from tests.test_companion_logs import record_flight
 from tests.test_companion_tier3 import (
     BIN,
     EXAMPLES,
@@ -98,6 +99,47 @@ def test_a_recorded_tier3_flight_replays_to_the_same_decisions_and_tracks(tmp_pa
     dump = subprocess.run([str(BIN / "mavlogdump.py"), "--types", "HEARTBEAT",
                            str(run / TLOG)], capture_output=True, text=True, timeout=120)
     assert dump.returncode == 0 and dump.stdout.count("HEARTBEAT") > 20, dump.stderr
+
+
+def _tracks(path: Path) -> dict[tuple[str, str], tuple[float, float]]:
+    return {(r["t_s"], r["track_id"]): (float(r["x_m"]), float(r["y_m"]))
+            for r in read_table(path / "tracks.csv")}
+
+
+@pytest.mark.slow
+def test_an_in_process_recording_replays_to_the_same_decisions_and_tracks(tmp_path):
+    run, cfg, _core = record_flight(tmp_path / "logs")
+    rec = load_recording(tmp_path / "logs")
+    assert rec.dir == run and len(rec.steps) == 200
+    assert [e for _, e in rec.decisions][:2] == ["engage", "hand_back"]
+    result = replay(rec, tmp_path / "replay")
+    assert compare_decisions(rec.decisions, result.decisions,
+                             1.0 / cfg.mavlink.guidance_rate_hz) == []
+    assert result.measurements == len(read_capture_lines(run))
+    flown, again = _tracks(run), _tracks(tmp_path / "replay")
+    assert flown and flown.keys() == again.keys()
+    assert max(math.dist(flown[k], again[k]) for k in flown) < 1e-3
+    assert result.flight_s / result.wall_s > 1.0  # faster than real time
+
+
+def read_capture_lines(run: Path) -> list[str]:
+    return (run / CAPTURES / "lw20.jsonl").read_text().splitlines()
+
+
+@pytest.mark.slow
+def test_speed_paces_the_replay(tmp_path):
+    record_flight(tmp_path / "logs", seconds=12.0)
+    rec = load_recording(tmp_path / "logs")
+    result = replay(rec, tmp_path / "replay", speed=10.0)
+    assert result.wall_s >= 0.95 * result.flight_s / 10.0
+
+
+def test_a_recording_without_its_capture_is_refused(tmp_path, capsys):
+    run, _cfg, _core = record_flight(tmp_path / "logs", seconds=2.0)
+    (run / CAPTURES / "lw20.jsonl").unlink()
+    assert main(["replay", str(run)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "no capture of driver lw20" in err and "--capture" in err
 
 
 def test_bad_directories_are_one_line_and_exit_2(tmp_path, capsys):

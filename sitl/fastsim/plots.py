@@ -51,13 +51,22 @@ def draw_lane(ax: Axes, world: World, result: RunResult, lane: int, dt: float,
         cpas.append(c)
         if np.any(obs.vel[lane, i] != 0.0):
             ax.plot(centres[:, 0], centres[:, 1], color="k", lw=0.6)
-        ax.add_patch(Circle(c, z.r_c[lane, i], color="tab:red", alpha=0.5, lw=0))
-        ax.add_patch(Circle(c, z.r_s[lane, i], fill=False, ls="--", color="tab:orange"))
-        ax.add_patch(Circle(c, z.r_a[lane, i], fill=False, ls=":", color="tab:green"))
-        ax.add_patch(Circle(c, obs.radius[lane, i], color="k", alpha=0.8, lw=0))
+        draw_zones(ax, c, obs.radius[lane, i], z.r_c[lane, i], z.r_s[lane, i],
+                   z.r_a[lane, i])
         ax.plot(*traj[k], marker="x", color=color, ms=6)
     ax.plot(path[:, 0], path[:, 1], color="0.6", ls="--", lw=0.8)
     return cpas
+
+
+def draw_zones(ax: Axes, centre: Sequence[float] | np.ndarray, radius: float, r_c: float,
+               r_s: float, r_a: float) -> None:
+    """One obstacle and its zones, each radius from the centre: R_c filled red, R_s
+    dashed orange, R_a dotted green, the obstacle black (every figure draws them so)."""
+    c = (float(centre[0]), float(centre[1]))
+    ax.add_patch(Circle(c, r_c, color="tab:red", alpha=0.5, lw=0))
+    ax.add_patch(Circle(c, r_s, fill=False, ls="--", color="tab:orange"))
+    ax.add_patch(Circle(c, r_a, fill=False, ls=":", color="tab:green"))
+    ax.add_patch(Circle(c, radius, color="k", alpha=0.8, lw=0))
 
 
 Drawn = tuple[World, RunResult, int, str | None]  # (world, result, lane, legend label)
