@@ -4,12 +4,12 @@ WHY: a field problem ("it engaged late over the river") must be reproducible on 
 ground, bit for bit where possible. The recording (``companion run --log-dir DIR
 --capture``, docs/logs.md) holds what the core was given: every MAVLink message with the
 monotonic time it arrived (``mavlink.tlog``), each driver's raw traffic with the time
-the driver stamped it (``captures/``) and the time of every guidance step
-(``steps.csv``). Replay decodes the captures with the same drivers and codecs
-(``ReplaySerialLink``, ``ReplayBus``: the measurements come out with their recorded
-stamps), merges them with the messages and the steps into one timeline, and drives a
-fresh ``CompanionCore`` (the class the app flies) through it: messages, then
-measurements, then the step, at equal times. What the core decides is written to a new
+the driver stamped it (``captures/``), the time of every guidance step and how many
+measurements of each sensor the core had received by then (``steps.csv``). Replay
+decodes the captures with the same drivers and codecs (``ReplaySerialLink``,
+``ReplayBus``: the measurements come out with their recorded stamps), gives each step
+the messages that arrived before it and the measurements it had in flight (``_timeline``),
+and drives a fresh ``CompanionCore`` (the class the app flies) through it. What the core decides is written to a new
 log directory (default ``out/replay/<run>``) in the same formats, and its decisions are
 compared with the recorded ones (``compare_decisions``).
 
@@ -27,7 +27,7 @@ import argparse
 import asyncio
 import json
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -44,6 +44,7 @@ from companion.logs.recorder import (
     CAPTURES,
     CONFIG,
     DECISIONS,
+    LOOKS_PREFIX,
     META,
     STEPS,
     TLOG,
@@ -66,6 +67,7 @@ class Recording:
     unix_offset_s: float
     messages: list[tuple[float, mav.MAVLink_message]]  # received, on the monotonic clock
     steps: list[float]
+    looks: list[dict[str, int]] | None  # per step: measurements the core had, per sensor
     captures: dict[str, list[CaptureRecord]]  # driver name -> its raw traffic
     decisions: list[tuple[float, str]]  # (t, event) of DECISIONS_COMPARED
 
@@ -101,7 +103,7 @@ def load_recording(path: str | Path) -> Recording:
     messages = [(e.t, e.msg) for e in read_tlog(run / TLOG, offset) if e.link == RECEIVED]
     if not messages:
         raise RecordingError(f"{run / TLOG}: no message received from the autopilot")
-    steps = _steps(run, cfg, messages)
+    steps, looks = _steps(run, cfg, messages)
     captures: dict[str, list[CaptureRecord]] = {}
     from companion.app import build_drivers  # the names `companion run` gave its drivers
     for name in build_drivers(cfg):
@@ -111,18 +113,27 @@ def load_recording(path: str | Path) -> Recording:
                                  "with `companion run --log-dir DIR --capture`)")
         captures[name] = read_capture(file)
     return Recording(run, cfg, (run / CONFIG).read_text(encoding="utf-8"), offset, messages,
-                     steps, captures, recorded_decisions(run))
+                     steps, looks, captures, recorded_decisions(run))
 
 
-def _steps(run: Path, cfg: Config, messages: Sequence[tuple[float, Any]]) -> list[float]:
-    """The recorded step times; without ``steps.csv`` the guidance grid over the tlog."""
-    if (run / STEPS).is_file():
-        steps = [float(r["t_s"]) for r in read_table(run / STEPS)]
-        if steps:
-            return steps
+def _steps(run: Path, cfg: Config, messages: Sequence[tuple[float, Any]]
+           ) -> tuple[list[float], list[dict[str, int]] | None]:
+    """The recorded step times and, per step, how many measurements of each sensor the
+    core had received (``looks_<id>``); without ``steps.csv``, the guidance grid over the
+    tlog and no counts (measurements then go in by their stamps)."""
+    rows = read_table(run / STEPS) if (run / STEPS).is_file() else []
+    if rows:
+        ids = [s.id for s in cfg.sensors]
+        try:
+            steps = [float(r["t_s"]) for r in rows]
+            if not all(LOOKS_PREFIX + sid in rows[0] for sid in ids):
+                return steps, None
+            return steps, [{sid: int(r[LOOKS_PREFIX + sid]) for sid in ids} for r in rows]
+        except (ValueError, KeyError, TypeError) as exc:
+            raise RecordingError(f"{run / STEPS}: not a steps log ({exc})") from None
     period = 1.0 / cfg.mavlink.guidance_rate_hz
     t0, t1 = messages[0][0], messages[-1][0]
-    return [t0 + k * period for k in range(int((t1 - t0) / period) + 1)]
+    return [t0 + k * period for k in range(int((t1 - t0) / period) + 1)], None
 
 
 def recorded_decisions(run: Path) -> list[tuple[float, str]]:
@@ -192,39 +203,70 @@ class ReplayResult:
     decisions: list[tuple[float, str]]
 
 
+def _timeline(rec: Recording, measurements: list[Measurement]
+              ) -> Iterator[tuple[list[tuple[float, int, Any]], float]]:
+    """Per recorded step: what the core is given before it (messages and measurements,
+    in time order, messages first at equal times) and the step's time.
+
+    A measurement goes to the step that first had it in flight (``Recording.looks``: a
+    driver's queue may hand a look over only after the next step, on a busy loop), at its
+    own stamp; without counts, to the first step at or after its stamp.
+    """
+    by_sensor: dict[str, list[Measurement]] = {}
+    for m in measurements:
+        by_sensor.setdefault(m.sensor_id, []).append(m)
+    fed = dict.fromkeys(by_sensor, 0)
+    msgs = iter(rec.messages)
+    pending = next(msgs, None)
+    stamped = sorted(measurements, key=lambda m: m.t)
+    j = 0
+    for k, t in enumerate(rec.steps):
+        due: list[tuple[float, int, Any]] = []
+        while pending is not None and pending[0] <= t:
+            due.append((pending[0], 0, pending[1]))
+            pending = next(msgs, None)
+        if rec.looks is not None:
+            for sid, queue in by_sensor.items():
+                n = min(rec.looks[k].get(sid, 0), len(queue))
+                due += [(m.t, 1, m) for m in queue[fed[sid]:n]]
+                fed[sid] = max(fed[sid], n)
+        else:
+            while j < len(stamped) and stamped[j].t <= t:
+                due.append((stamped[j].t, 1, stamped[j]))
+                j += 1
+        due.sort(key=lambda e: (e[0], e[1]))
+        yield due, t
+
+
 def replay(rec: Recording, out: Path, speed: float | None = None) -> ReplayResult:
     """Drive a new ``CompanionCore`` through the recording, logging into ``out``."""
     measurements = decoded_measurements(rec)
     core = CompanionCore(rec.cfg)
     recorder = Recorder(out, core, rec.config_text, unix_offset_s=rec.unix_offset_s)
-    timeline: list[tuple[float, int, Any]] = [(t, 0, m) for t, m in rec.messages]
-    timeline += [(m.t, 1, m) for m in measurements]
-    timeline += [(t, 2, None) for t in rec.steps]
-    timeline.sort(key=lambda e: (e[0], e[1]))
-    end = rec.steps[-1]
-    t0, wall0 = timeline[0][0], time.monotonic()
+    t0, wall0 = rec.steps[0], time.monotonic()
+
+    def pace(t: float) -> None:
+        if speed is not None and (wait := wall0 + (t - t0) / speed - time.monotonic()) > 0:
+            time.sleep(wait)
+
     try:
-        for t, kind, item in timeline:
-            if t > end:
-                break
-            if speed is not None:
-                wait = wall0 + (t - t0) / speed - time.monotonic()
-                if wait > 0.0:
-                    time.sleep(wait)
-            if kind == 0:
-                recorder.received(item, t)
-                for reply in core.on_message(item, t):
-                    recorder.sent(reply, t)
-            elif kind == 1:
-                core.on_measurement(item, t)
-            else:
-                for msg in core.step(t):
-                    recorder.sent(msg, t)
-                recorder.step(t)
+        for due, t_step in _timeline(rec, measurements):
+            for t, kind, item in due:
+                pace(t)
+                if kind == 0:
+                    recorder.received(item, t)
+                    for reply in core.on_message(item, t):
+                        recorder.sent(reply, t)
+                else:
+                    core.on_measurement(item, t)
+            pace(t_step)
+            for msg in core.step(t_step):
+                recorder.sent(msg, t_step)
+            recorder.step(t_step)
     finally:
         recorder.close()
     return ReplayResult(out, len(rec.steps), len(rec.messages), len(measurements),
-                        end - t0, time.monotonic() - wall0, recorded_decisions(out))
+                        rec.steps[-1] - t0, time.monotonic() - wall0, recorded_decisions(out))
 
 
 def compare_decisions(recorded: Sequence[tuple[float, str]],

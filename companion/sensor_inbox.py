@@ -48,6 +48,7 @@ class _Slot:
     latest: _Look | None = None  # the raw look; its frame is built when a step takes it
     received_t: float = -math.inf
     width: int = 1
+    looks: int = 0  # measurements received so far (the flight log's replay bookkeeping)
 
 
 def _sigma(value: float, fallback: float) -> float:
@@ -122,6 +123,7 @@ class SensorInbox:
         """
         slot.latest = (ranges, bearings, sig_r, sig_a, stamp)
         slot.received_t = stamp
+        slot.looks += 1
         self.received += 1
 
     @staticmethod
@@ -153,3 +155,8 @@ class SensorInbox:
     def ages(self, t: float) -> dict[str, float]:
         """Seconds since each sensor's last look was measured (inf if never)."""
         return {sid: t - s.received_t for sid, s in self._slots.items()}
+
+    def looks(self) -> dict[str, int]:
+        """Measurements received so far per sensor id: which of a driver's measurements a
+        step had seen (companion/logs: replay gives the core the same ones)."""
+        return {sid: s.looks for sid, s in self._slots.items()}

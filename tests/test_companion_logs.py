@@ -117,7 +117,9 @@ def record_flight(parent: Path, seconds: float = 20.0) -> tuple[Path, Config, Co
 def test_a_recorded_flight_logs_every_step_track_and_decision(tmp_path):
     run, cfg, core = record_flight(tmp_path)
     steps = read_table(run / STEPS)
-    assert len(steps) == 200 and list(steps[0]) == list(STEP_COLUMNS)
+    assert len(steps) == 200 and list(steps[0]) == [*STEP_COLUMNS, "looks_lw20"]
+    looks = [int(r["looks_lw20"]) for r in steps]  # the 10 Hz laser, one look per step
+    assert looks == sorted(looks) and looks[-1] == core.inbox.looks()["lw20"] == 199  # to 19.9 s
     phases = [r["phase"] for r in steps]
     assert "engaged" in phases and phases[-1] == "monitor"
     # each engagement and hand-back the core counted is one decision row, at its step

@@ -23,15 +23,14 @@ from companion.replay import compare_decisions, find_run, load_recording, replay
 from tests.test_companion_logs import record_flight
 from tests.test_companion_tier3 import (
     BIN,
-    EXAMPLES,
     FLIGHT_TIMEOUT_S,
-    OBSTACLE,
     REPO,
     START_TIMEOUT_S,
     _config,
     _free_udp_port,
     _process,
     _wait,
+    autopilot_command,
     stop,
 )
 
@@ -54,12 +53,8 @@ def test_a_recorded_tier3_flight_replays_to_the_same_decisions_and_tracks(tmp_pa
                    "--log-dir", str(logs), "--capture"], comp_log) as comp:
         procs = {"companion": (comp, comp_log)}
         _wait(lambda: "health" in comp_log.read_text(), START_TIMEOUT_S, procs, "the companion")
-        with _process([str(BIN / "sitl"), "autopilot",
-                       "--mission", str(EXAMPLES / "north.waypoints"),
-                       "--companion", f"udp:127.0.0.1:{companion_port}",
-                       "--gcs", f"udp:127.0.0.1:{gcs_port}", "--obstacle", OBSTACLE,
-                       "--truth-log", str(truth), "--lw20-pty", str(pty),
-                       "--layout", str(cfg_path)], sitl_log) as sitl:
+        with _process(autopilot_command(companion_port, gcs_port, truth, pty, cfg_path),
+                      sitl_log) as sitl:
             procs["sitl"] = (sitl, sitl_log)
             _wait(lambda: _last_north(truth) > PAST_OBSTACLE_NORTH_M,
                   START_TIMEOUT_S + FLIGHT_TIMEOUT_S, procs, "the flight past the obstacle")
@@ -173,3 +168,56 @@ def test_decisions_compare_by_sequence_then_by_time():
     assert compare_decisions(flown, [(10.05, "engage"), (19.95, "hand_back")], 0.1) == []
     assert compare_decisions(flown, [(10.3, "engage"), (20.0, "hand_back")], 0.1)
     assert compare_decisions(flown, [(10.0, "engage")], 0.1)
+
+
+def _scans(items) -> list[tuple]:
+    """Scans as comparable tuples (a no-return NaN as None: NaN equals nothing)."""
+    def plain(values) -> list[float | None]:
+        return [None if math.isnan(v) else float(v) for v in values]
+    return [(s.sensor_id, s.t, plain(s.ranges_m), plain(s.bearings_rad)) for s in items]
+
+
+def test_a_t79_capture_decodes_through_the_replay_twin_to_the_flown_scans(tmp_path):
+    from companion.drivers.capture import CaptureWriter, read_capture
+    from companion.drivers.t79.driver import T79Driver
+    from companion.replay import decode_capture
+    from sitl.devices.t79_emulator import T79Emulator, TrueTarget
+    from tests.can_helpers import LoopbackBus, radar_sensor
+
+    sensors = [radar_sensor("t79-0", radar_id=0, protocol="t79")]
+    path = tmp_path / "t79.jsonl"
+    with LoopbackBus() as bus:
+        bus.devices.append(T79Emulator(bus, lambda t: [TrueTarget(10.0 + t % 7, -0.3, -1.25)]))
+        with CaptureWriter(path) as cap:
+            live = T79Driver(sensors, bus=bus, clock=bus.clock, capture=cap)
+            live.open()
+            flown: list = []
+            end = bus.clock() + 0.5
+            while bus.clock() < end:
+                flown += live.step(0.01)
+    decoded = decode_capture(T79Driver.from_sensors(sensors), read_capture(path))
+    assert len(flown) >= 9 and _scans(decoded) == _scans(flown)
+
+
+def test_a_usharp_capture_decodes_through_the_replay_twin_to_the_flown_scans(tmp_path):
+    from companion.drivers.capture import CaptureWriter, read_capture
+    from companion.drivers.usharp.driver import UsharpDriver
+    from companion.replay import decode_capture
+    from sitl.devices.usharp_emulator import UsharpHubEmulator
+    from tests.can_helpers import LoopbackBus, radar_sensor
+
+    sensor = radar_sensor()
+    path = tmp_path / "usharp.jsonl"
+    with LoopbackBus() as bus:
+        bus.devices.append(UsharpHubEmulator(bus, lambda t: {0: [12.0 + 5.0 * (t - 100.0)]},
+                                             clock=bus.clock))
+        with CaptureWriter(path) as cap:
+            # as the app builds it (UsharpDriver.from_sensors), on the emulator's clock
+            live = UsharpDriver(sensor, bus=bus, clock=bus.clock, capture=cap,
+                                sleep=lambda _s: None)
+            live.open()
+            live.initialise()
+            flown = [live.poll().scan for _ in range(5)]
+    decoded = decode_capture(UsharpDriver.from_sensors([sensor]), read_capture(path))
+    assert _scans(decoded[:5]) == _scans(flown)
+    assert any(r is not None for s in _scans(flown) for r in s[2])  # targets, not only misses

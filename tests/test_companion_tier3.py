@@ -157,6 +157,15 @@ def _collapse(values: list[int]) -> list[int]:
     return [v for i, v in enumerate(values) if i == 0 or values[i - 1] != v]
 
 
+def autopilot_command(companion_port: int, gcs_port: int, truth: Path, pty: Path,
+                      layout: Path) -> list[str]:
+    """``sitl autopilot`` flying the example mission at OBSTACLE, its LW20/C on ``pty``."""
+    return [str(BIN / "sitl"), "autopilot", "--mission", str(EXAMPLES / "north.waypoints"),
+            "--companion", f"udp:127.0.0.1:{companion_port}",
+            "--gcs", f"udp:127.0.0.1:{gcs_port}", "--obstacle", OBSTACLE,
+            "--truth-log", str(truth), "--lw20-pty", str(pty), "--layout", str(layout)]
+
+
 def _config(tmp_path: Path, companion_port: int, pty: Path) -> tuple[Path, Config]:
     """The example config with this run's pty and UDP port."""
     doc = yaml.safe_load((EXAMPLES / "companion_lw20.yaml").read_text())
@@ -180,12 +189,8 @@ def test_deployed_companion_with_its_lw20_driver_avoids_the_obstacle_in_real_tim
                       comp_log) as comp:
             procs = {"companion": (comp, comp_log)}
             _wait(lambda: _health_lines(comp_log), START_TIMEOUT_S, procs, "the companion")
-            with _process([str(BIN / "sitl"), "autopilot",
-                           "--mission", str(EXAMPLES / "north.waypoints"),
-                           "--companion", f"udp:127.0.0.1:{tap_port}",
-                           "--gcs", f"udp:127.0.0.1:{gcs_port}", "--obstacle", OBSTACLE,
-                           "--truth-log", str(truth), "--lw20-pty", str(pty),
-                           "--layout", str(cfg_path)], sitl_log) as sitl:
+            with _process(autopilot_command(tap_port, gcs_port, truth, pty, cfg_path),
+                          sitl_log) as sitl:
                 procs["sitl"] = (sitl, sitl_log)
                 _wait(lambda: tap.mission_seqs and tap.mission_seqs[-1] >= NEXT_WP_SEQ,
                       START_TIMEOUT_S + FLIGHT_TIMEOUT_S, procs, "the next waypoint")

@@ -53,6 +53,7 @@ log = logging.getLogger("companion.logs")
 FORMAT = 1
 META, CONFIG, TLOG = "meta.json", "config.yaml", "mavlink.tlog"
 STEPS, TRACKS, DECISIONS, CAPTURES = "steps.csv", "tracks.csv", "decisions.csv", "captures"
+LOOKS_PREFIX = "looks_"  # steps.csv: measurements received so far, one column per sensor
 
 # the event of each text companion.link.gcs.Events posts (by its start); a WARNING that
 # matches none is a failsafe or degraded reason appearing (told apart by the core's lists)
@@ -105,7 +106,7 @@ def attach_capture(driver: object, writer: CaptureWriter) -> bool:
     """
     for holder in (driver, getattr(driver, "link", None)):
         if holder is not None and hasattr(holder, "capture"):
-            holder.capture = writer  # type: ignore[attr-defined]
+            holder.capture = writer
             return True
     return False
 
@@ -152,14 +153,15 @@ class Recorder:
         (self.dir / META).write_text(json.dumps(meta, indent=1) + "\n", encoding="utf-8")
         (self.dir / CONFIG).write_text(config_text, encoding="utf-8")
         self.tlog = TlogWriter(self.dir / TLOG, offset)
-        self.steps = CsvTable(self.dir / STEPS, STEP_COLUMNS)
+        self._sensor_ids = [s.id for s in core.cfg.sensors]
+        self.steps = CsvTable(self.dir / STEPS, STEP_COLUMNS + tuple(
+            LOOKS_PREFIX + sid for sid in self._sensor_ids))
         self.tracks = CsvTable(self.dir / TRACKS, TRACK_COLUMNS)
         self.decisions = CsvTable(self.dir / DECISIONS, DECISION_COLUMNS)
         self._captures: list[CaptureWriter] = []
         self._texts: list[tuple[int, str]] = []
         self._mav = mav.MAVLink(None, srcSystem=mc.source_system,
                                 srcComponent=mc.source_component)
-        self._sensor_ids = [s.id for s in core.cfg.sensors]
         core.ground.texts.listener = self._text
 
     # ------------------------------------------------------------------ inputs
@@ -209,7 +211,8 @@ class Recorder:
             None if g is None or int(g.track_id[0]) < 0 else int(g.track_id[0]),
             None if g is None or not math.isfinite(float(g.course[0]))
             else enu_rad_to_ned_deg(float(g.course[0])),
-            None if core.avoid is None else int(core.avoid.waypoint[0]), len(lane))])
+            None if core.avoid is None else int(core.avoid.waypoint[0]), len(lane),
+            *core.inbox.looks().values())])
         if lane.size:
             self.tracks.rows(self._track_rows(t, lane))
         if self._texts:
