@@ -9,9 +9,9 @@ measurements of each sensor the core had received by then (``steps.csv``). Repla
 decodes the captures with the same drivers and codecs (``ReplaySerialLink``,
 ``ReplayBus``: the measurements come out with their recorded stamps), gives each step
 the messages that arrived before it and the measurements it had in flight (``_timeline``),
-and drives a fresh ``CompanionCore`` (the class the app flies) through it. What the core decides is written to a new
-log directory (default ``out/replay/<run>``) in the same formats, and its decisions are
-compared with the recorded ones (``compare_decisions``).
+and drives a fresh ``CompanionCore`` (the class the app flies) through it. What the core
+decides is written to a new log directory (default ``out/replay/<run>``) in the same
+formats, and its decisions are compared with the recorded ones (``compare_decisions``).
 
 ``--speed X`` paces the timeline at X times real time (to watch it); without it the
 replay runs as fast as the core steps. Replay ends at the last recorded step.
