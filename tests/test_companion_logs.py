@@ -172,6 +172,21 @@ def test_mavlogdump_reads_the_tlog_and_its_link_bits_split_the_directions(tmp_pa
     assert stamp.startswith("2023-11-14")  # 1.7e9 + 10.5 s, local time of a UTC-ish date
 
 
+def test_signed_frames_are_logged_whole_and_read_back(tmp_path):
+    signer = mav.MAVLink(None, srcSystem=1, srcComponent=1)
+    signer.signing.secret_key, signer.signing.sign_outgoing = bytes(range(32)), True
+    signer.signing.timestamp = 1
+    frame = mav.MAVLink_heartbeat_message(mav.MAV_TYPE_FIXED_WING,
+                                          mav.MAV_AUTOPILOT_ARDUPILOTMEGA, 0, 10, 4, 3
+                                          ).pack(signer)
+    assert frame[2] & mav.MAVLINK_IFLAG_SIGNED  # the signature is part of what is logged
+    w = TlogWriter(tmp_path / "s.tlog", OFFSET)
+    w.write(1.0, frame, RECEIVED)
+    w.close()
+    (entry,) = read_tlog(tmp_path / "s.tlog", OFFSET)
+    assert entry.msg.get_type() == "HEARTBEAT" and bytes(entry.msg.get_msgbuf()) == frame
+
+
 @settings(max_examples=50, deadline=None)
 @given(st.lists(st.floats(0.0, 1e6), min_size=1, max_size=20),
        st.floats(1.0e9, 2.0e9), st.sampled_from([RECEIVED, SENT]))
@@ -251,3 +266,24 @@ def test_capture_without_a_log_dir_is_refused_in_one_line(tmp_path, capsys):
     assert main(["run", "--config", str(cfg), "--capture"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "--log-dir" in err
+
+
+def test_run_with_capture_attaches_a_capture_to_every_driver(tmp_path):
+    from companion.app import start_recorder
+
+    layout = {**LAYOUT, "sensors": [*LAYOUT["sensors"], {
+        "id": "t79-0", "kind": "radar", "transport": {
+            "kind": "can", "protocol": "t79", "interface": "virtual", "channel": "x",
+            "radar_id": 0}}]}
+    cfg_file = tmp_path / "c.yaml"
+    cfg_file.write_text(yaml.safe_dump(layout))
+    app = CompanionApp(parse_config(layout))
+    rec = start_recorder(app, str(tmp_path / "logs"), str(cfg_file), capture=True)
+    laser, radar = app.drivers["lw20"], app.drivers["t79@virtual:x"]
+    assert laser.capture is not None and radar.link.capture is not None
+    laser.capture.serial(1.0, "rx", b"1.00\r\n")
+    rec.close()
+    assert (rec.dir / "config.yaml").read_text() == cfg_file.read_text()
+    assert json.loads((rec.dir / "meta.json").read_text())["captures"] is True
+    assert [r.data for r in read_capture(rec.dir / CAPTURES / "lw20.jsonl")] == [b"1.00\r\n"]
+    assert (rec.dir / CAPTURES / "t79@virtual:x.jsonl").exists()

@@ -163,6 +163,8 @@ class Recorder:
         self._mav = mav.MAVLink(None, srcSystem=mc.source_system,
                                 srcComponent=mc.source_component)
         core.ground.texts.listener = self._text
+        if not core.cfg.gcs.statustext:  # Ground.step then posts no event at all
+            log.warning("gcs.statustext is off: %s stays empty (docs/logs.md)", DECISIONS)
 
     # ------------------------------------------------------------------ inputs
 
