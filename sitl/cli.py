@@ -19,6 +19,7 @@ def build_parser() -> argparse.ArgumentParser:
     from sitl import faults as faults_cli
     from sitl import fly as fly_cli
     from sitl.fastsim import cli as fastsim_cli
+    from sitl.follow import cli as follow_cli
     from sitl.mavsim import cli as mavsim_cli
     from sitl.studies import cli as studies_cli
 
@@ -29,6 +30,7 @@ def build_parser() -> argparse.ArgumentParser:
     mavsim_cli.register(sub)
     fly_cli.register(sub)
     faults_cli.register(sub)
+    follow_cli.register(sub)
     return parser
 
 

@@ -9,7 +9,8 @@ device emulator and read by the companion's REAL driver over an in-memory transp
   from the aircraft's true pose by ``LaserTruth`` (sitl/mavsim/lw20_truth.py, the tier-3
   truth), read by ``LW20Driver`` (asyncio) over ``MemorySerial``;
 - radar: ``T79Emulator`` on CAN (sitl/devices/t79_emulator.py), its targets the fast-time
-  radar model's (``sitl.fastsim.sensors.SimSensor``, seeded noise), read by ``T79Driver``
+  radar model's (``RadarTruth``, sitl/mavsim/sensor_truth.py, the fast-time radar model
+  ``sitl.fastsim.sensors.SimSensor`` with seeded noise), read by ``T79Driver``
   over ``MemoryBus``, a python-can ``BusABC`` whose ``recv`` never blocks.
 
 One simulated clock: the SITL's. The asyncio driver runs on ``SimLoop``, an event loop
@@ -40,7 +41,6 @@ import can
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from companion.batch import EgoBatch
 from companion.config import CanTransport, Config, SensorConfig, SerialTransport
 from companion.core import CompanionCore
 from companion.drivers.base import Measurement, lookup
@@ -49,19 +49,18 @@ from companion.drivers.can_link import from_message, to_message
 from companion.drivers.lw20.driver import LW20Driver, LW20Settings
 from companion.drivers.serial_link import LinkLostError
 from companion.drivers.t79.driver import T79Driver
-from companion.drivers.usharp import codec as usharp_codec
 from companion.drivers.usharp.driver import PollWindow, UsharpDriver
 from companion.errors import DriverConfigError
-from companion.link.frames import LocalFrame, ned_yaw_to_enu_rad
+from companion.link.frames import LocalFrame
 from sitl.devices.can_emulator import CanEmulator
 from sitl.devices.lw20_emulator import LW20Device
-from sitl.devices.t79_emulator import T79Emulator, TrueTarget
+from sitl.devices.t79_emulator import T79Emulator
 from sitl.devices.usharp_emulator import UsharpHubEmulator
-from sitl.fastsim.sensors import SimSensor
 from sitl.fastsim.world import Circle, Obstacles
 from sitl.mavsim.harness import DEFAULT_HOME, Sitl, SitlConfig
 from sitl.mavsim.lw20_truth import LaserTruth
 from sitl.mavsim.missions import MissionItem, deg_e7, home_item
+from sitl.mavsim.sensor_truth import PoseSource, RadarTruth, pose_of, usharp_ranges
 from sitl.mavsim.truth import clearance_m
 
 HOME = (DEFAULT_HOME.lat_deg, DEFAULT_HOME.lon_deg)
@@ -213,39 +212,9 @@ class MemoryBus(can.BusABC):
 
 # ---------------------------------------------------------------------------- truth
 
-class RadarTruth:
-    """A radar's ``targets(t)`` from the aircraft's true pose: the fast-time radar model.
-
-    ``SimSensor`` (sitl/fastsim/sensors.py) decides what the radar sees (centre inside the
-    FOV, surface within range: range to the nearest surface, azimuth of the centre, σ_r
-    and σ_α noise from ``rng``); the radial speed is the obstacle's velocity relative to
-    the aircraft's along the line of sight (+ away). The T-79 emulator quantises it.
-    """
-
-    def __init__(self, index: int, sensor: SensorConfig, sitl: Sitl,
-                 rng: np.random.Generator) -> None:
-        self.model = SimSensor(index, sensor)
-        self.sensor = sensor
-        self.sitl = sitl
-        self.rng = rng
-
-    def __call__(self, _t: float) -> list[TrueTarget]:
-        s, obs = self.sitl.state, self.sitl.obstacles
-        ego = EgoBatch(pos=np.array([[s.east_m, s.north_m]]),
-                       heading=np.array([ned_yaw_to_enu_rad(s.yaw_rad)]),
-                       speed=np.array([s.groundspeed_mps]))
-        centres = obs.at(s.t_s)
-        noise = self.rng.standard_normal((1, self.model.noise_width(obs.capacity)))
-        frame = self.model.observe(obs, centres, ego, np.array([self.sensor.mount_yaw_rad]),
-                                   noise, True)
-        out = []
-        for i in np.flatnonzero(np.isfinite(frame.ranges[0])):
-            rel = centres[0, i] - ego.pos[0]
-            los = rel / max(float(np.hypot(*rel)), 1e-9)
-            v_rel = obs.vel[0, i] - np.array([s.ve_mps, s.vn_mps])
-            out.append(TrueTarget(float(frame.ranges[0, i]), float(frame.bearings[0, i]),
-                                  float(v_rel @ los)))
-        return out
+def live_pose(sitl: Sitl) -> PoseSource:
+    """The flight model's state at the moment a device samples (one thread: the sim's)."""
+    return lambda _t: pose_of(sitl.state)
 
 
 # ---------------------------------------------------------------------------- devices
@@ -376,7 +345,8 @@ class T79Bus(CanDevices):
             tr = s.transport
             assert isinstance(tr, CanTransport)
             self.emulators.append(T79Emulator(
-                self.device, RadarTruth(index, s, sitl, rng), radar_id=tr.radar_id,
+                self.device, RadarTruth(index, s, sitl.obstacles, live_pose(sitl), rng),
+                radar_id=tr.radar_id,
                 rate_hz=s.rate_hz, azimuth_sign=tr.azimuth_sign, clock=clock))
         self.driver = T79Driver([s for _, s in sensors], bus=self.host, clock=clock)
         self.sink = sink
@@ -411,15 +381,9 @@ class UsharpHub(CanDevices):
         super().__init__("usharp")
         clock = SimClock(sitl)
         self.driver = UsharpDriver(sensor, bus=self.host, clock=clock)
-        truths = {k: RadarTruth(index, replace(
-            sensor, fov_rad=usharp_codec.SECTOR_WIDTH_RAD,
-            mount_yaw_rad=sensor.mount_yaw_rad + usharp_codec.sector_bearing_rad(k)),
-            sitl, rng) for k in self.driver.sectors}
-
-        def ranges(t: float) -> dict[int, list[float]]:
-            return {k: [x.range_m for x in truth(t)] for k, truth in truths.items()}
-
-        self.emulators.append(UsharpHubEmulator(self.device, ranges, present=truths,
+        ranges = usharp_ranges(index, sensor, self.driver.sectors, sitl.obstacles,
+                               live_pose(sitl), rng)
+        self.emulators.append(UsharpHubEmulator(self.device, ranges, present=self.driver.sectors,
                                                 max_range_m=sensor.range_m, clock=clock))
         self.sink = sink
         self.driver.open()

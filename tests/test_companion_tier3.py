@@ -108,10 +108,10 @@ class MavlinkTap:
 
 
 @contextlib.contextmanager
-def _process(args: list[str], log: Path) -> Iterator[subprocess.Popen]:
+def _process(args: list[str], log: Path, cwd: Path = REPO) -> Iterator[subprocess.Popen]:
     """A child process logging to ``log``; SIGTERM on the way out, SIGKILL if it hangs."""
     with log.open("w") as out:
-        proc = subprocess.Popen(args, cwd=REPO, stdout=out, stderr=subprocess.STDOUT,
+        proc = subprocess.Popen(args, cwd=cwd, stdout=out, stderr=subprocess.STDOUT,
                                 stdin=subprocess.DEVNULL, start_new_session=True)
     try:
         yield proc

@@ -8,11 +8,13 @@ callback: a ray from the aircraft's true position along body yaw + the layout's 
 ``sitl.fastsim.world.cast_rays`` (the one ray caster every simulated device uses; the beam's
 half-divergence as the fast-time simulator's laser has it).
 
-Threads: the SITL's tick hook (the flight thread) publishes each autopilot tick's pose
-as one tuple; the emulator's serving thread reads that tuple. A tuple is replaced
-atomically, so a sample never mixes two ticks. The pose is the latest tick's (≤ 20 ms
-old at 50 Hz, 0.3 m at 15 m/s): the emulator's own clock ``t`` is not the sim clock, so
-the obstacles are placed at the pose's sim time.
+Where the pose comes from is the ``PoseSource`` (``sitl.mavsim.sensor_truth``): in the SITL's
+own process the SITL's tick hook (the flight thread) publishes each autopilot tick's pose
+(``LatestPose``, the default: ``publish``); the emulator's serving thread reads it. The
+pose is the latest tick's (≤ 20 ms old at 50 Hz, 0.3 m at 15 m/s): the emulator's own
+clock ``t`` is not the sim clock, so the obstacles are placed at the pose's sim time.
+``sitl sensors --follow`` passes a source extrapolated from another autopilot's telemetry
+instead (``sitl.follow``); ``serve_laser`` is the one way both put the LW20 on a pty.
 """
 
 from __future__ import annotations
@@ -23,11 +25,11 @@ from pathlib import Path
 import numpy as np
 
 from companion.config import Config, SensorConfig
-from companion.link.frames import ned_yaw_to_enu_rad
-from sitl.devices.lw20_emulator import LW20Device, LW20PtyEmulator
+from sitl.devices.lw20_emulator import LW20Device, LW20PtyEmulator, TrueRange
 from sitl.fastsim.world import Obstacles, cast_rays
 from sitl.flight.aircraft import AircraftState
 from sitl.mavsim.harness import Sitl
+from sitl.mavsim.sensor_truth import LatestPose, PoseSource
 
 LW20_KINDS = ("laser", "lidar")
 
@@ -48,28 +50,39 @@ def lw20_sensor(cfg: Config, sensor_id: str | None = None) -> SensorConfig:
 
 
 class LaserTruth:
-    """``true_range(t, bearing_rad)`` for one LW20 of the layout, from published poses."""
+    """``true_range(t, bearing_rad)`` for one LW20 of the layout, from a pose source.
 
-    def __init__(self, sensor: SensorConfig, obstacles: Obstacles) -> None:
+    Without ``pose`` it holds the latest ``publish``ed flight-model state (``LatestPose``).
+    """
+
+    def __init__(self, sensor: SensorConfig, obstacles: Obstacles,
+                 pose: PoseSource | None = None) -> None:
         self.sensor = sensor
         self.obstacles = obstacles
         # beam cone as the fast-time simulator's laser (a scanning LIDAR: its centre ray)
         self.half_divergence = 0.5 * sensor.fov_rad if sensor.kind == "laser" else 0.0
-        self._pose: tuple[float, float, float, float] | None = None  # t, east, north, yaw
+        self._latest = LatestPose()
+        self.pose: PoseSource = self._latest if pose is None else pose
 
     def publish(self, state: AircraftState) -> None:
-        """The flight thread's pose at an autopilot tick (yaw ENU, CCW from east)."""
-        self._pose = (state.t_s, state.east_m, state.north_m, ned_yaw_to_enu_rad(state.yaw_rad))
+        """The flight thread's pose at an autopilot tick (the default source only)."""
+        self._latest.publish(state)
 
-    def __call__(self, _t: float, bearing_rad: float) -> float | None:
-        pose = self._pose
+    def __call__(self, t: float, bearing_rad: float) -> float | None:
+        pose = self.pose(t)
         if pose is None:
-            return None  # no tick flown yet: nothing known, nothing seen
-        t_s, east, north, yaw = pose
-        angle = np.array([[yaw + self.sensor.mount_yaw_rad + bearing_rad]])
-        r = cast_rays(np.array([[east, north]]), angle, self.obstacles,
-                      self.obstacles.at(t_s), self.sensor.range_m, self.half_divergence)[0, 0]
+            return None  # no pose known yet: nothing seen
+        angle = np.array([[pose.yaw_rad + self.sensor.mount_yaw_rad + bearing_rad]])
+        r = cast_rays(np.array([[pose.east_m, pose.north_m]]), angle, self.obstacles,
+                      self.obstacles.at(pose.t_s), self.sensor.range_m,
+                      self.half_divergence)[0, 0]
         return None if math.isnan(r) else float(r)
+
+
+def serve_laser(true_range: TrueRange, max_range_m: float, link: str | Path
+                ) -> LW20PtyEmulator:
+    """An LW20/C reading ``true_range`` on a pty behind the symlink ``link``; started."""
+    return LW20PtyEmulator(link, LW20Device(true_range, max_range_m=max_range_m)).start()
 
 
 def attach_lw20(sitl: Sitl, sensor: SensorConfig, link: str | Path) -> LW20PtyEmulator:
@@ -88,5 +101,4 @@ def attach_lw20(sitl: Sitl, sensor: SensorConfig, link: str | Path) -> LW20PtyEm
 
     sitl.sim.tick_hook = hook
     truth.publish(sitl.state)
-    device = LW20Device(truth, max_range_m=sensor.range_m)
-    return LW20PtyEmulator(link, device).start()
+    return serve_laser(truth, sensor.range_m, link)

@@ -16,7 +16,7 @@ from __future__ import annotations
 import json
 import math
 from pathlib import Path
-from typing import IO
+from typing import IO, Any
 
 import numpy as np
 
@@ -54,36 +54,50 @@ class TruthLog:
         self.records = 0
 
     def record(self, state: AircraftState, mode: int, armed: bool) -> None:
+        """The flight model's truth at an autopilot tick (one record per period)."""
         if state.t_s < self._next:
             return
-        self._next = state.t_s + self.period
+        self.write(state.t_s, state.east_m, state.north_m, {
+            "north_m": state.north_m, "east_m": state.east_m, "alt_m": state.alt_m,
+            "lat_deg": state.lat_deg, "lon_deg": state.lon_deg,
+            "roll_deg": math.degrees(state.roll_rad),
+            "pitch_deg": math.degrees(state.pitch_rad),
+            "yaw_deg": math.degrees(state.yaw_rad),
+            "course_deg": math.degrees(state.course_rad),
+            "airspeed_mps": state.airspeed_mps, "groundspeed_mps": state.groundspeed_mps,
+            "climb_mps": state.climb_mps, "mode": mode, "armed": armed,
+        })
+
+    def write(self, t_s: float, east_m: float, north_m: float, vehicle: dict[str, Any],
+              extra: dict[str, Any] | None = None) -> bool:
+        """One record at world time ``t_s`` with the aircraft at (east, north), unless the
+        last one is less than a period old: every obstacle's centre and clearance to its
+        surface, the nearest clearance (``clearance_m``), ``vehicle`` as given (the SITL's
+        flight model, or what ``sitl sensors --follow`` followed) and ``extra`` keys."""
+        if t_s < self._next:
+            return False
+        self._next = t_s + self.period
         obs = self.obstacles
-        at = obs.at(state.t_s)
-        centres = at[0]
-        rec = {
-            "t": round(state.t_s, 4),
-            "vehicle": {
-                "north_m": state.north_m, "east_m": state.east_m, "alt_m": state.alt_m,
-                "lat_deg": state.lat_deg, "lon_deg": state.lon_deg,
-                "roll_deg": math.degrees(state.roll_rad),
-                "pitch_deg": math.degrees(state.pitch_rad),
-                "yaw_deg": math.degrees(state.yaw_rad),
-                "course_deg": math.degrees(state.course_rad),
-                "airspeed_mps": state.airspeed_mps, "groundspeed_mps": state.groundspeed_mps,
-                "climb_mps": state.climb_mps, "mode": mode, "armed": armed,
-            },
+        centres = obs.at(t_s)
+        surface = (centre_distance(np.array([[east_m, north_m]]), centres, obs.valid)[0]
+                   - obs.radius[0])
+        rec: dict[str, Any] = {
+            "t": round(t_s, 4),
+            "vehicle": vehicle,
             "obstacles": [
-                {"id": i, "north_m": float(centres[i, 1]), "east_m": float(centres[i, 0]),
-                 "radius_m": float(obs.radius[0, i])}
+                {"id": i, "north_m": float(centres[0, i, 1]), "east_m": float(centres[0, i, 0]),
+                 "radius_m": float(obs.radius[0, i]), "clearance_m": float(surface[i])}
                 for i in range(obs.capacity) if obs.valid[0, i]
             ],
             "clearance_m": None,
         }
-        c = clearance_m(state, obs, at)
+        c = float(surface.min())
         if math.isfinite(c):
             rec["clearance_m"] = c
+        rec.update(extra or {})
         self._fh.write(json.dumps(rec) + "\n")
         self.records += 1
+        return True
 
     def close(self) -> None:
         self._fh.close()
