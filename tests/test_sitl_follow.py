@@ -104,8 +104,9 @@ def test_a_stale_pose_is_frozen_after_the_extrapolation_limit():
     track = _track(max_extrapolation_s=0.5)
     track.on_position(_gpi(3.0, 0.0, 0.0, vn=20.0), arrival=10.0)
     assert track(10.4).north_m == pytest.approx(8.0, abs=0.01)
+    assert track.frozen == 0
     assert track(20.0).north_m == pytest.approx(10.0, abs=0.01)  # 0.5 s at most
-    assert track.extrapolated_s_max == pytest.approx(0.5)
+    assert track.frozen == 1 and max(track.spans_s) == pytest.approx(0.5)
 
 
 def test_the_extrapolation_error_is_reported_per_fix():
@@ -370,7 +371,7 @@ def test_follow_serves_the_laser_from_sitl_autopilot_telemetry_and_the_companion
     lw20 = summary["sensors"]["lw20"]
     poll_hz = 20.0  # the driver's MMI poll rate (examples/tier3: legacy d polling)
     assert 0.8 * poll_hz <= lw20["rate_hz"] <= 1.05 * poll_hz, lw20
-    assert summary["extrapolated_ms_max"] <= 500.0 and summary["cpu_pct"] is not None
+    assert summary["extrapolated_ms_p50"] < 100.0 and summary["cpu_pct"] is not None
 
     # the companion's own account: one engagement, one hand-back, the driver healthy
     last = _health_lines(logs["companion"])[-1][1]

@@ -251,6 +251,7 @@ class Follower:
         """Rates achieved, latency spread and extrapolation error (``--json``)."""
         lat = np.asarray(self.latency_s)
         err = np.asarray(self.errors_m)
+        spans = np.asarray(self.track.spans_s)
         spread = lat - lat.min() if lat.size else lat
 
         def pct(a: np.ndarray, q: float, scale: float = 1.0) -> float | None:
@@ -269,8 +270,8 @@ class Follower:
             "extrapolation_error_m_p50": pct(err, 50),
             "extrapolation_error_m_p99": pct(err, 99),
             "pose_samples": self.track.samples,
-            "extrapolated_ms_mean": round(self.track.extrapolated_s_mean * 1e3, 2)
-            if self.track.samples else None,
-            "extrapolated_ms_max": round(self.track.extrapolated_s_max * 1e3, 2),
+            "extrapolated_ms_p50": pct(spans, 50, 1e3),
+            "extrapolated_ms_p99": pct(spans, 99, 1e3),
+            "frozen_samples": self.track.frozen,
             "link": self.link.health(),
         }

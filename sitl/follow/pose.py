@@ -86,8 +86,8 @@ class PoseTrack:
         # what readers use, replaced whole: (offset, latest fix, latest attitude)
         self._now: tuple[float, Fix | None, Attitude | None] = (math.nan, None, None)
         self.samples = 0  # pose requests answered
-        self.extrapolated_s_max = 0.0  # the longest carry-forward asked for (≤ max)
-        self._extrapolated_s_sum = 0.0
+        self.frozen = 0  # of which the newest fix was older than max_extrapolation_s
+        self.spans_s: deque[float] = deque(maxlen=200_000)  # carry-forward of recent samples
 
     # ------------------------------------------------------------------ ingest
 
@@ -154,10 +154,11 @@ class PoseTrack:
         if fix is None:
             return None
         tv = max(t - offset, fix.t_s)
-        span = min(tv - fix.t_s, self.max_extrapolation_s)
+        span = tv - fix.t_s
         self.samples += 1
-        self._extrapolated_s_sum += span
-        self.extrapolated_s_max = max(self.extrapolated_s_max, span)
+        if span > self.max_extrapolation_s:
+            self.frozen += 1
+        self.spans_s.append(min(span, self.max_extrapolation_s))
         east, north = _carry(fix, tv, self.max_extrapolation_s)
         if att is not None:
             dt = min(max(tv - att.t_s, 0.0), self.max_extrapolation_s)
@@ -167,10 +168,6 @@ class PoseTrack:
         else:  # no attitude, no heading: the ground track (NED)
             yaw = math.atan2(fix.ve_mps, fix.vn_mps)
         return Pose(tv, east, north, ned_yaw_to_enu_rad(yaw), fix.ve_mps, fix.vn_mps)
-
-    @property
-    def extrapolated_s_mean(self) -> float:
-        return self._extrapolated_s_sum / self.samples if self.samples else math.nan
 
 
 def _carry(fix: Fix, t_s: float, max_s: float) -> tuple[float, float]:
