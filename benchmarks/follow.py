@@ -69,16 +69,15 @@ def measure(seconds: float, layout: Path, tmp: Path) -> dict[str, Any]:
                            str(REPO / "examples/tier3/north.waypoints"),
                            "--gcs", f"udp:127.0.0.1:{gcs_port}",
                            "--companion", f"udp:127.0.0.1:{companion_port}",
-                           "--truth-log", str(tmp / "sitl.jsonl"),
-                           "--duration", str(seconds)], logs["sitl"]) as sitl:
+                           "--truth-log", str(tmp / "sitl.jsonl")], logs["sitl"]) as sitl:
                 procs["sitl"] = (sitl, logs["sitl"])
                 cpu0, wall0 = cpu_s(follower.pid), time.monotonic()
-                _wait(lambda: sitl.poll() is not None, seconds + 60.0,
-                      {k: v for k, v in procs.items() if k != "sitl"}, "the flight")
+                end = wall0 + seconds
+                _wait(lambda: time.monotonic() > end, seconds + 5.0, procs, "the flight")
                 cpu_pct_proc = 100.0 * (cpu_s(follower.pid) - cpu0) / (time.monotonic() - wall0)
-            # the vehicle is gone: stop serving now, or its frozen last pose is counted
-            follower.send_signal(signal.SIGTERM)
-            follower.wait(15.0)
+                # the follower first: once the vehicle is gone its frozen pose would count
+                follower.send_signal(signal.SIGTERM)
+                follower.wait(15.0)
         health = health_lines(logs["companion"])[-1][1]
     summary = json.loads(logs["follow"].read_text().splitlines()[-1])
     records = [json.loads(line) for line in truth.read_text().splitlines()]
