@@ -131,6 +131,21 @@ def test_the_yaw_comes_from_attitude_carried_by_its_rate_else_from_the_heading()
     assert track(2.2).yaw_rad == pytest.approx(math.pi / 2 - 0.1, abs=1e-6)
 
 
+@given(st.lists(st.floats(0.0, 0.4), min_size=1, max_size=60), st.floats(0.0, 0.3))
+def test_a_sample_never_sees_a_pose_older_than_the_newest_fix(delays, wait):
+    # whatever the transit delays, the vehicle time of a sample taken after the newest
+    # fix arrived is never before that fix, and the delay is at least partly known
+    track = _track(window_s=1.0)
+    for k, delay in enumerate(delays):
+        boot = 0.02 * k
+        track.on_position(_gpi(boot, 0.3 * k, 0.0, vn=15.0), arrival=100.0 + boot + delay)
+        t = 100.0 + boot + delay + wait
+        assert track.vehicle_time(t) >= boot - 1e-9
+        pose = track(t)
+        assert pose.t_s >= boot - 1e-9
+        assert pose.t_s - boot <= wait + delay + 1e-9  # the offset never over-corrects
+
+
 @given(st.floats(-1.2, 1.2), st.floats(-0.5, 0.5), st.floats(-1.0, 1.0))
 def test_earth_yaw_rate_inverts_the_body_rates_of_a_steady_turn(roll, pitch, rate):
     # a yaw rate ψ̇ alone seen in body axes: q = ψ̇ sinφ cosθ, r = ψ̇ cosφ cosθ
