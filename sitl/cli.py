@@ -20,6 +20,7 @@ def build_parser() -> argparse.ArgumentParser:
     from sitl import fly as fly_cli
     from sitl import plot as plot_cli
     from sitl.fastsim import cli as fastsim_cli
+    from sitl.follow import cli as follow_cli
     from sitl.mavsim import cli as mavsim_cli
     from sitl.studies import cli as studies_cli
 
@@ -31,6 +32,7 @@ def build_parser() -> argparse.ArgumentParser:
     fly_cli.register(sub)
     faults_cli.register(sub)
     plot_cli.register(sub)
+    follow_cli.register(sub)
     return parser
 
 
