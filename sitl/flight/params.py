@@ -46,6 +46,13 @@ SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("AIRSPEED_CRUISE", 15.0, 5.0, 30.0, doc="cruise airspeed, m/s"),
     ParamSpec("AIRSPEED_MAX", 25.0, 9.0, 30.0, doc="maximum airspeed target, m/s"),
     ParamSpec("AIRSPEED_MIN", 9.0, 5.0, 25.0, doc="minimum airspeed target, m/s"),
+    # The companion watchdog applet's table (deploy/plane_companion_watchdog.lua, emulated by
+    # sitl/mavsim/companion_watchdog.py); scripting parameters are floats. Off by default.
+    ParamSpec("CWD_COMPID", 191.0, 0.0, 255.0, doc="companion's component id, 0 any"),
+    ParamSpec("CWD_ENABLE", 0.0, 0.0, 1.0, doc="companion watchdog on (1)"),
+    ParamSpec("CWD_MODE", 10.0, 0.0, 26.0, doc="mode on companion loss (10 AUTO, 11 RTL)"),
+    ParamSpec("CWD_SYSID", 0.0, 0.0, 255.0, doc="companion's system id, 0 any"),
+    ParamSpec("CWD_TIMEOUT", 3.0, 1.0, 30.0, doc="companion heartbeat timeout, s"),
     ParamSpec("GUIDED_D", 0.0, 0.0, 100000.0, doc="43002 heading loop D, cdeg per rad/s"),
     ParamSpec("GUIDED_FLTD", 5.0, 0.0, 100.0, doc="43002 loop derivative filter, Hz"),
     ParamSpec("GUIDED_FLTE", 5.0, 0.0, 100.0, doc="43002 loop error filter, Hz"),

@@ -29,6 +29,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 from pymavlink.quaternion import Quaternion
 
 from sitl.flight.aircraft import AircraftState
+from sitl.mavsim.companion_watchdog import CompanionWatchdog
 from sitl.mavsim.links import AUTOPILOT_COMPID, AUTOPILOT_SYSID, Channel
 from sitl.mavsim.mission_protocol import MissionServer
 from sitl.mavsim.param_protocol import ParamServer
@@ -92,6 +93,7 @@ class MavlinkServer:
         self.missions = MissionServer(vehicle, self.telemetry)
         self.params = ParamServer(vehicle.params)
         self.router = Router(AUTOPILOT_SYSID, AUTOPILOT_COMPID)
+        self.watchdog = CompanionWatchdog(vehicle)  # the CWD_* applet (off by default)
         self.channels: dict[str, Channel] = {}
         self._schedules: dict[str, StreamSchedule] = {}
         self.unhandled: dict[str, int] = {}
@@ -106,7 +108,8 @@ class MavlinkServer:
             "REQUEST_DATA_STREAM": self._on_request_data_stream,
             "TIMESYNC": self._on_timesync,
             "SETUP_SIGNING": self._on_setup_signing,
-            "HEARTBEAT": lambda ch, msg, state: None,
+            "HEARTBEAT": lambda ch, msg, state: self.watchdog.heard(msg.get_srcSystem(),
+                                                                    msg.get_srcComponent()),
         }
         self._commands = {
             mav.MAV_CMD_DO_SET_MODE: self._do_set_mode,
@@ -171,6 +174,7 @@ class MavlinkServer:
                           or self.params.handle(ch, msg, channels)):
                     kind = msg.get_type()
                     self.unhandled[kind] = self.unhandled.get(kind, 0) + 1
+        self.watchdog.update(state.t_s)
         self.missions.poll(channels, state.t_s)
         self.params.poll(channels)
         texts = self.vehicle.statustext
