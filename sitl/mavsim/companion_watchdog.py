@@ -35,7 +35,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from sitl.mavsim.plane import ACCEPTED, GUIDED, PlaneVehicle
 
-UPDATE_S = 0.1  # the applet's UPDATE_MS
+UPDATE_S = 0.1  # the applet's period (100 ms)
 
 
 @dataclass
@@ -45,8 +45,8 @@ class CompanionWatchdog:
     vehicle: PlaneVehicle
     triggers: int = 0  # mode changes asked for (a refused one counts each time)
     _heard: bool = False
-    _last_heard_t: float = -math.inf
-    _next_update_t: float = -math.inf
+    _last_heard_ms: int | None = None  # the applet's clock: millis(), integer ms
+    _next_update_ms: int | None = None
     _present: bool = False
     _was_guided: bool = False
     _monitoring: bool = False
@@ -62,13 +62,15 @@ class CompanionWatchdog:
 
     def update(self, t: float) -> None:
         """Run the rule if an update is due at sim time ``t`` (every ``UPDATE_S``)."""
-        if t < self._next_update_t:
+        now_ms = round(t * 1000.0)
+        if self._next_update_ms is not None and now_ms < self._next_update_ms:
             return
-        self._next_update_t = t + UPDATE_S
+        self._next_update_ms = now_ms + round(UPDATE_S * 1000.0)
         if self._heard:
-            self._heard, self._last_heard_t = False, t
+            self._heard, self._last_heard_ms = False, now_ms
         p, v = self.vehicle.params, self.vehicle
-        present = t - self._last_heard_t < max(p["CWD_TIMEOUT"], 1.0)
+        present = (self._last_heard_ms is not None
+                   and now_ms - self._last_heard_ms < max(p["CWD_TIMEOUT"], 1.0) * 1000.0)
         if present and not self._present:
             self._say(t, mav.MAV_SEVERITY_INFO, "CWD: companion heartbeat detected")
         self._present = present
