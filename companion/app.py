@@ -22,6 +22,9 @@ decision; this module only owns time, I/O and scheduling:
   step's duration, p50/p99) logged as one line ``health {json}`` every
   ``HEALTH_PERIOD_S``. The JSON is strict (RFC 8259): a non-finite number (a sensor never
   seen: age inf) is written null, so any JSON parser reads the line.
+- systemd (``companion.systemd_notify``, deploy/companion.service): READY=1 at the first
+  tick, the watchdog keep-alive from the loop's ticks, STATUS with each health line,
+  STOPPING=1 on the way out; nothing when not run by systemd.
 
 ``companion run --config FILE`` runs it until SIGINT/SIGTERM.
 """
@@ -56,6 +59,7 @@ from companion.drivers.base import BACKENDS, SensorDriver, lookup, snapshot
 from companion.errors import DriverConfigError
 from companion.link.transport import MavlinkLink, parse_endpoint
 from companion.sensor_inbox import UnknownSensorError
+from companion.systemd_notify import Notifier
 
 log = logging.getLogger("companion")
 
@@ -201,6 +205,7 @@ class CompanionApp:
         self.overruns = 0
         self.timing = LoopTiming()
         self.link: MavlinkLink | None = None
+        self.notifier = Notifier()  # systemd: READY, WATCHDOG from this loop (no-op outside)
         self._stopping = asyncio.Event()
         self._logged_loop: tuple[tuple[tuple[str, float], ...], bool] | None = None
 
@@ -248,9 +253,13 @@ class CompanionApp:
                 for msg in msgs:
                     link.send(msg)
                 self._log_heading_loop()
+                self.notifier.tick(now)
                 if now >= next_health:
                     next_health = now + HEALTH_PERIOD_S
-                    log.info("%s", health_line(self.health(now)))
+                    health = self.health(now)
+                    log.info("%s", health_line(health))
+                    self.notifier.status(f"{health['phase']}; failsafe: "
+                                         + (", ".join(health["failsafe"]) or "none"))
                 next_t += period
                 if next_t < loop.time():
                     self.overruns += 1
@@ -259,6 +268,7 @@ class CompanionApp:
                     async with asyncio.timeout(max(0.0, next_t - loop.time())):
                         await self._stopping.wait()
         finally:
+            self.notifier.stopping()
             for task in tasks:
                 task.cancel()
             for task in tasks:
