@@ -23,8 +23,8 @@ decision; this module only owns time, I/O and scheduling:
   ``HEALTH_PERIOD_S``. The JSON is strict (RFC 8259): a non-finite number (a sensor never
   seen: age inf) is written null, so any JSON parser reads the line.
 - systemd (``companion.systemd_notify``, deploy/companion.service): READY=1 at the first
-  tick, the watchdog keep-alive from the loop's ticks, STATUS with each health line,
-  STOPPING=1 on the way out; nothing when not run by systemd.
+  tick with the MAVLink transport open, the watchdog keep-alive from the loop's ticks,
+  STATUS with each health line, STOPPING=1 on the way out; nothing outside systemd.
 
 ``companion run --config FILE`` runs it until SIGINT/SIGTERM.
 """
@@ -253,12 +253,12 @@ class CompanionApp:
                 for msg in msgs:
                     link.send(msg)
                 self._log_heading_loop()
-                self.notifier.tick(now)
+                self.notifier.tick(now, link.state == "open")
                 if now >= next_health:
                     next_health = now + HEALTH_PERIOD_S
                     health = self.health(now)
                     log.info("%s", health_line(health))
-                    self.notifier.status(f"{health['phase']}; failsafe: "
+                    self.notifier.status(f"{health['phase']}; link {link.state}; failsafe: "
                                          + (", ".join(health["failsafe"]) or "none"))
                 next_t += period
                 if next_t < loop.time():

@@ -1,11 +1,11 @@
 """systemd's readiness and watchdog protocol for ``companion run`` (deploy/companion.service).
 
 WHY: on the aircraft the companion runs as a ``Type=notify`` service with ``WatchdogSec``
-(docs/deploy.md). systemd then knows it is up only once the guidance loop runs
-(``READY=1``), and restarts it when the loop stops ticking: the keep-alive
-(``WATCHDOG=1``) is sent from the guidance loop itself, never from a timer of its own, so a
-loop stalled by a blocking call or a busy driver stops the pings and systemd kills and
-restarts the process (``Restart=on-failure``). Its heartbeat to the autopilot is sent from
+(docs/deploy.md). systemd then knows it is up only once the guidance loop runs with its
+MAVLink transport open (``READY=1``), and restarts it when the loop stops ticking: the
+keep-alive (``WATCHDOG=1``) is sent from the guidance loop itself, never from a timer of
+its own, so a loop stalled by a blocking call or a busy driver stops the pings and systemd
+kills and restarts the process (``Restart=on-failure``). Its heartbeat to the autopilot is sent from
 the same loop, so the autopilot's companion watchdog (deploy/plane_companion_watchdog.lua)
 sees the same stall and leaves GUIDED.
 
@@ -49,12 +49,13 @@ class Notifier:
         if self._sd is not None:
             self._sd.notify(state)
 
-    def tick(self, now: float) -> None:
-        """One guidance tick at loop time ``now``: READY=1 the first time, and the
-        keep-alive when half the watchdog interval has passed since the last one."""
+    def tick(self, now: float, link_up: bool = True) -> None:
+        """One guidance tick at loop time ``now``: READY=1 the first time the MAVLink
+        transport is up (``link_up``), and the keep-alive whenever half the watchdog
+        interval has passed since the last one (systemd counts it only after READY)."""
         if self._sd is None:
             return
-        if not self.ready:
+        if link_up and not self.ready:
             self.ready = True
             self._send("READY=1")
         if self.ping_every_s is not None and now >= self._next_ping:

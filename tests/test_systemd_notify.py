@@ -92,17 +92,22 @@ def _run_app(seconds: float, stall_at_s: float | None = None, stall_s: float = 0
     return app
 
 
-def test_a_running_app_says_ready_then_pings_from_its_loop_then_stopping(systemd):
+def test_a_running_app_says_ready_then_pings_from_its_loop_then_stopping(systemd, monkeypatch):
+    import companion.app as app_module
+
+    monkeypatch.setattr(app_module, "HEALTH_PERIOD_S", 0.5)  # a STATUS with each health line
     app = _run_app(1.5)
     got = [text for _, text in systemd.close()]
-    assert got[0] == "READY=1" and got[-1] == "STOPPING=1"
+    # READY once the UDP transport has opened (the first tick or the next ones)
+    assert got.count("READY=1") == 1 and got.index("READY=1") <= 3, got
+    assert got[-1] == "STOPPING=1"
     pings = got.count("WATCHDOG=1")
     assert 5 <= pings <= 9, got  # every 0.2 s over 1.5 s, from the first tick
     assert pings == app.notifier.pings
     statuses = [t for t in got if t.startswith("STATUS=")]
     # the first health line comes at the first tick: no autopilot on this link yet
-    assert statuses and "; failsafe: " in statuses[0]
-    assert "no autopilot heartbeat" in statuses[0]
+    assert len(statuses) >= 3 and statuses[0].startswith("STATUS=monitor; link ")
+    assert statuses[-1] == "STATUS=monitor; link open; failsafe: no autopilot heartbeat"
     assert all("\n" not in t for t in got)
 
 
@@ -146,6 +151,16 @@ def test_keep_alives_are_rate_limited_to_half_the_watchdog_interval(systemd):
     for k in range(34):  # 1 s of loop ticks every 30 ms
         notifier.tick(k * 0.03)
     assert notifier.pings == 5  # at the ticks 0, 0.21, 0.42, 0.63, 0.84 s
+
+
+def test_ready_waits_for_the_mavlink_transport(systemd):
+    notifier = Notifier()
+    notifier.tick(0.0, link_up=False)
+    notifier.tick(0.1, link_up=False)
+    assert not notifier.ready and notifier.pings == 1  # kept alive while it waits
+    notifier.tick(0.3, link_up=True)
+    assert notifier.ready
+    assert [text for _, text in systemd.close()] == ["WATCHDOG=1", "READY=1", "WATCHDOG=1"]
 
 
 @pytest.mark.parametrize(("env", "expected"), [
