@@ -9,12 +9,11 @@ on them is in docs/deploy.md; it needs the installed paths, so it runs on the ta
 from __future__ import annotations
 
 import configparser
+import dataclasses
 import re
 import shlex
 import tomllib
 from pathlib import Path
-
-import pytest
 
 from companion.cli import main as companion_main
 from companion.config import CanTransport
@@ -67,16 +66,15 @@ def test_exec_start_is_the_console_script_and_a_bad_config_exits_with_the_no_res
     assert argv[1:3] == ["run", "--config"]
     bad = tmp_path / "companion.yaml"
     bad.write_text("mavlink: {guidance_rate_hz: -1}\n", encoding="utf-8")
-    with pytest.raises(SystemExit) as exit_:
-        companion_main(["run", "--config", str(bad)])
-    status = exit_.value.code
-    assert str(status) in svc["RestartPreventExitStatus"].split()
+    status = companion_main(["run", "--config", str(bad)])  # the console script's exit status
+    assert status != 0 and str(status) in svc["RestartPreventExitStatus"].split()
     assert len(capsys.readouterr().err.strip().splitlines()) == 1
 
 
 def test_the_can_unit_brings_the_interface_up_at_the_drivers_default_bitrate():
     svc = unit("companion-can@.service")["Service"]
-    assert svc["Environment"] == f"BITRATE={CanTransport().bitrate}"
+    default = {f.name: f.default for f in dataclasses.fields(CanTransport)}["bitrate"]
+    assert svc["Environment"] == f"BITRATE={default}"
     assert shlex.split(svc["ExecStart"])[1:] == ["link", "set", "%i", "up", "type", "can",
                                                  "bitrate", "${BITRATE}", "restart-ms", "100"]
     assert unit("companion-can@.service")["Unit"]["Before"] == "companion.service"
