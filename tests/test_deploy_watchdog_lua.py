@@ -175,8 +175,10 @@ def test_the_applet_and_the_sitl_rule_agree_event_for_event(events, timeout, sys
         for sysid_, compid in beats:
             applet.beat(sysid_, compid)
             dog.heard(sysid_, compid)
-        if pilot is not None:
+        if pilot is not None:  # a pilot's change is never refused (only the watchdog's is)
+            refused, vehicle.refused_modes = vehicle.refused_modes, {}
             vehicle.set_mode(pilot)
+            vehicle.refused_modes = refused
             applet.g.mode = pilot
         if arm is not None:
             vehicle.armed = applet.g.armed = arm == "arm"
