@@ -149,13 +149,16 @@ def test_a_script_error_is_reported_and_the_watchdog_retries_a_second_later():
 
 # ---------------------------------------------------------------- the applet == the SITL rule
 
-SOURCES = [(1, 191), (255, 190), (2, 191), (1, 1)]
+# Sparse enough that silences of a second or more, and so mode changes, are common (about a
+# third of the sequences trigger the watchdog at least once).
+BEATS = [[]] * 40 + [[(1, 191)], [(1, 191)], [(255, 190)], [(2, 191)], [(1, 1)],
+                     [(1, 191), (255, 190)]]
 EVENT = st.tuples(
-    st.lists(st.sampled_from(SOURCES), max_size=2),  # HEARTBEATs arriving before this update
-    st.sampled_from([None] * 12 + [GUIDED, GUIDED, AUTO, LOITER]),  # a pilot's mode change
-    st.sampled_from([None] * 30 + ["arm", "disarm"]),
-    st.sampled_from([None] * 30 + ["enable", "disable"]),
-    st.sampled_from([None] * 30 + ["refuse", "accept"]),  # CWD_MODE refused or not
+    st.sampled_from(BEATS),  # the HEARTBEATs arriving before this update
+    st.sampled_from([None] * 60 + [GUIDED, GUIDED, AUTO, LOITER]),  # a pilot's mode change
+    st.sampled_from([None] * 100 + ["arm", "disarm"]),
+    st.sampled_from([None] * 100 + ["enable", "disable"]),
+    st.sampled_from([None] * 60 + ["refuse", "accept"]),  # CWD_MODE refused or not
 )
 
 
