@@ -29,8 +29,9 @@ def run_landscape(out: Path, layout: Path, set_name: str = "a", n: int = 50, see
     cfg = load_config(layout)
     betas = np.arange(0.0, 70.0 + 1e-9, step_deg)
     scenarios = generate(n, seed, cfg)
+    yaws = symmetric_yaws(cfg, np.radians(betas))  # refuses a layout without a ±β pair
     progress(f"flying {betas.size} β × {n} scenarios = {betas.size * n} lanes in one batch")
-    summaries, _ = evaluate(cfg, scenarios, symmetric_yaws(cfg, np.radians(betas)))
+    summaries, _ = evaluate(cfg, scenarios, yaws)
     progress("flown; drawing the figure")
     rows = [{"beta_deg": float(b), **s.as_dict()} for b, s in zip(betas, summaries, strict=True)]
     save_xy(out / f"landscape_{set_name}.png", betas,
