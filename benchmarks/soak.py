@@ -18,7 +18,9 @@ Nothing escapes: every tick runs in ``try``; an exception is counted (``exceptio
 with the first few in ``exception_samples``) and the soak goes on. A collision is an
 encounter whose obstacle came within ``scoring.uav_half_span_m`` of the aircraft (the
 true clearance, sampled every guidance tick); ``collisions_under_fault`` counts those
-with a fault active during the encounter (a fault may leave no avoidance possible).
+with a fault active during the encounter (a fault may leave no avoidance possible), and
+``collision_samples`` lists each one (its start, moving or not, radius, clearance and the
+faults active), so a collision without a fault can be looked at.
 
 ``rss_growth_mb``: resident set (``/proc/self/statm``) at the end minus after the warm-up
 (the first 10 % of the run, at least one encounter). The harness's own records
@@ -109,8 +111,10 @@ class Encounter:
     slot: int
     start: float
     moving: bool
+    radius_m: float = 0.0
     min_clearance_m: float = math.inf
     under_fault: bool = False
+    faults: set[str] = field(default_factory=set)
 
 
 @dataclass
@@ -205,7 +209,7 @@ class Soak:
         other = 1 - k  # the last encounter's obstacle is > 400 m behind: gone
         w.valid[0, other] = False
         w.p0[0, other] = (PARK, PARK)
-        self.encounters.append(Encounter(k, t, moving))
+        self.encounters.append(Encounter(k, t, moving, float(w.radius[0, k])))
         self._slot = other
         return True
 
@@ -220,6 +224,7 @@ class Soak:
                                 - float(w.radius[0, e.slot]))
         if t < self._fault_end:
             e.under_fault = True
+            e.faults.add(self.faults[-1].kind)
 
     def _trim(self) -> None:
         """The rig's own records grow with time: keep them short (the figure is the
@@ -285,6 +290,10 @@ class Soak:
             "moving_encounters": sum(e.moving for e in self.encounters),
             "collisions": len(hits),
             "collisions_under_fault": sum(e.under_fault for e in hits),
+            "collision_samples": [
+                {"t_s": round(e.start, 1), "moving": e.moving, "radius_m": round(e.radius_m, 2),
+                 "clearance_m": round(e.min_clearance_m, 2), "faults": sorted(e.faults)}
+                for e in hits],
             "min_clearance_m": round(min((e.min_clearance_m for e in self.encounters),
                                          default=math.inf), 2),
             "faults": dict(sorted(self.fault_count.items())),
