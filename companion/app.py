@@ -70,6 +70,7 @@ log = logging.getLogger("companion")
 
 DRIVER_RETRY_S = 1.0
 HEALTH_PERIOD_S = 5.0
+SHUTDOWN_FLUSH_S = 0.2  # after the stop's hand-back, before the link closes
 
 
 # ---------------------------------------------------------------------------- drivers
@@ -285,6 +286,13 @@ class CompanionApp:
                         await self._stopping.wait()
         finally:
             self.notifier.stopping()
+            farewell = self.core.shutdown(loop.time())  # engaged: hand back to the mission
+            for msg in farewell:
+                link.send(msg)
+                if rec is not None:
+                    rec.sent(msg, loop.time())
+            if farewell:
+                await asyncio.sleep(SHUTDOWN_FLUSH_S)  # let the transport write them out
             for task in tasks:
                 task.cancel()
             for task in tasks:

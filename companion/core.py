@@ -688,6 +688,19 @@ class CompanionCore:
                 out.append(set_mission_current_message(self.target, seq))
         return out + self._request(self.fl.auto, t)
 
+    def shutdown(self, t: float) -> list[mav.MAVLink_message]:
+        """What to send when the app stops (SIGTERM, ``systemctl stop``): while engaging or
+        engaged, the hand-back to the mission, so a clean stop never leaves the autopilot
+        in the steering mode until its own companion watchdog fires (docs/companion.md
+        "Mode changes"). Nothing otherwise: a stop in MONITOR changes no mode."""
+        if self.target is None or self.phase not in (Phase.ENGAGING, Phase.ENGAGED):
+            return []
+        out = self._hand_back(t)
+        if self.ground.enabled_text:
+            self.ground.texts.post(mav.MAV_SEVERITY_WARNING, "companion stopping: hand-back")
+            out += self.ground.texts.due(t)
+        return out
+
     # ------------------------------------------------------------------ reporting
 
     def _picture(self, t: float) -> Picture:

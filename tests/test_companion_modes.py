@@ -128,3 +128,25 @@ def test_an_accepted_hand_back_that_did_not_happen_is_sent_again(monkeypatch):
     assert skipped and ap.mode == AUTO and core.phase.value == "monitor"
     assert core.counts["hand_back_repeats"] == 1
 
+
+
+def test_a_stop_while_engaged_hands_back_to_the_mission_and_says_so(monkeypatch):
+    """``systemctl stop`` mid-avoidance: without this the autopilot stayed in GUIDED until
+    its companion watchdog fired (CWD_TIMEOUT, 3 s)."""
+    _threat, ap, core, t = engaging(monkeypatch)
+    t = fly(ap, core, t, t + 2.0)
+    assert ap.mode == GUIDED and core.phase.value == "engaged"
+    out = core.shutdown(t)
+    texts = [m.text for m in out if m.get_type() == "STATUSTEXT"]
+    assert len(texts) == 1 and texts[0].endswith("companion stopping: hand-back")
+    ap.answer(out)
+    assert ap.mode == AUTO
+    assert core.counts["hand_backs"] == 1
+
+
+def test_a_stop_while_monitoring_changes_no_mode(monkeypatch):
+    _threat, ap, core, t = engaging(monkeypatch)
+    _threat.on = False
+    t = fly(ap, core, t, t + 1.0)
+    assert core.phase.value == "monitor"
+    assert core.shutdown(t) == []

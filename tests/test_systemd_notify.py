@@ -116,7 +116,8 @@ def test_a_stalled_loop_sends_no_keep_alive_so_systemd_would_restart_it(systemd)
     pings = [t for t, text in systemd.close() if text == "WATCHDOG=1"]
     gaps = [b - a for a, b in itertools.pairwise(pings)]
     assert max(gaps) >= 0.85  # the 0.4 s watchdog would have fired during the stall
-    assert sorted(gaps)[len(gaps) // 2] < 0.3  # otherwise every ~0.2 s
+    # otherwise every 2-3 ticks of 0.1 s (a ping is due 0.2 s after the last one)
+    assert sorted(gaps)[len(gaps) // 2] < 0.45
 
 
 def test_outside_systemd_it_sends_nothing_and_the_app_runs(monkeypatch):
