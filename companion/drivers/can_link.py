@@ -23,6 +23,7 @@ from companion.drivers.base import AsyncClosing
 from companion.drivers.can_frame import CanFrame, CanFrameError
 from companion.drivers.capture import Direction
 from companion.drivers.health import DriverHealth
+from companion.drivers.slcan_bulk import BulkSlcanBus
 from companion.errors import DriverError
 
 INTERFACES = ("socketcan", "slcan", "virtual")
@@ -52,14 +53,16 @@ def open_bus(transport: CanTransport, **kwargs: Any) -> can.BusABC:
 
     The bitrate is passed to slcan (it sets the adapter, ``S6`` = 500k). SocketCAN takes
     its bitrate from the kernel (``ip link set can0 type can bitrate 500000``) and the
-    virtual bus has none.
+    virtual bus has none. slcan is python-can's ``slcanBus`` reading its port in bulk
+    (``BulkSlcanBus``, companion/drivers/slcan_bulk.py: the stock one reads byte by byte).
     """
     if transport.interface not in INTERFACES:
         raise CanTransportError(f"transport.interface {transport.interface!r} is not one of "
                                 + ", ".join(INTERFACES))
-    if transport.interface == "slcan":
-        kwargs.setdefault("bitrate", transport.bitrate)
     try:
+        if transport.interface == "slcan":  # python-can's slcan, read in bulk
+            kwargs.setdefault("bitrate", transport.bitrate)
+            return BulkSlcanBus(channel=transport.channel, **kwargs)
         return can.Bus(interface=transport.interface, channel=transport.channel, **kwargs)
     except (can.CanError, OSError, ValueError) as exc:
         raise CanTransportError(
