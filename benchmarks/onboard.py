@@ -44,20 +44,13 @@ machine is shared: the figures include whatever else runs (``load`` in the outpu
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
 import math
 import os
-import select
-import signal
-import socket
-import subprocess
 import sys
 import threading
 import time
-from collections.abc import Iterator
 from dataclasses import dataclass, field
-from datetime import datetime
 from pathlib import Path
 from typing import Any
 
@@ -70,20 +63,14 @@ from sitl.devices.lw20_emulator import LW20Device, LW20PtyEmulator
 from sitl.devices.slcan_pty import SlcanPtyEndpoint
 from sitl.devices.t79_emulator import T79Emulator, TrueTarget
 from sitl.mavsim.missions import MissionItem
+from sitl.mavsim.relay import MavlinkRelay
+from sitl.processes import BIN, child_process, free_udp_port, health_lines, wait_until
 
-REPO = Path(__file__).resolve().parents[1]
-BIN = Path(sys.executable).parent  # the console scripts, as a user runs them
 GUIDED, AUTO = mav.PLANE_MODE_GUIDED, mav.PLANE_MODE_AUTO
 OBSTACLE_M, CLOSING_MPS, OBSTACLE_S = 40.0, 15.0, 1.0
 RADAR_TARGETS = (TrueTarget(100.0, 0.1, 0.0), TrueTarget(110.0, -0.2, 0.0))
 START_TIMEOUT_S = 90.0  # a loaded 2-core machine imports numpy/pymavlink/JSBSim slowly
 COMMAND_TIMEOUT_S = 1.0  # an onset without a GUIDED command this soon is "missed"
-
-
-def _free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def write_wpl(path: Path, items: tuple[MissionItem, ...]) -> None:
@@ -188,50 +175,24 @@ class Radar:
 
 # ---------------------------------------------------------------------------- the link
 
-class Relay:
-    """UDP relay vehicle <-> companion: forwards both ways, stamps what the companion sends."""
+class Relay(MavlinkRelay):
+    """The relay (sitl/mavsim/relay.py), keeping the time of each mode command."""
 
     def __init__(self, listen_port: int, companion_port: int) -> None:
-        self._vehicle_side = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self._vehicle_side.bind(("127.0.0.1", listen_port))
-        self._companion_side = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self._companion_side.bind(("127.0.0.1", 0))
-        self._companion = ("127.0.0.1", companion_port)
-        self._vehicle: tuple[str, int] | None = None
-        self._up, self._down = mav.MAVLink(None), mav.MAVLink(None)
-        self._up.robust_parsing = self._down.robust_parsing = True
         self.guided: list[float] = []  # monotonic time of each DO_SET_MODE GUIDED
         self.last_mode_cmd: tuple[int, float] | None = None  # (mode, t) the companion set
         self.vehicle_mode: int | None = None
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True)
-        self._thread.start()
+        super().__init__(listen_port, companion_port)
 
-    def _run(self) -> None:
-        socks = [self._vehicle_side, self._companion_side]
-        while not self._stop.is_set():
-            ready, _, _ = select.select(socks, [], [], 0.1)
-            for s in ready:
-                data, addr = s.recvfrom(65536)
-                t = time.monotonic()
-                with contextlib.suppress(OSError):
-                    if s is self._vehicle_side:
-                        self._vehicle = addr
-                        self._companion_side.sendto(data, self._companion)
-                    elif self._vehicle is not None:
-                        self._vehicle_side.sendto(data, self._vehicle)
-                self._parse(s is self._vehicle_side, data, t)
-
-    def _parse(self, downlink: bool, data: bytes, t: float) -> None:
-        for m in (self._down if downlink else self._up).parse_buffer(data) or []:
-            kind = m.get_type()
-            if downlink and kind == "HEARTBEAT" and m.get_srcComponent() == 1:
-                self.vehicle_mode = m.custom_mode
-            elif (not downlink and kind == "COMMAND_LONG"
-                  and m.command == mav.MAV_CMD_DO_SET_MODE):
-                self.last_mode_cmd = (int(m.param2), t)
-                if int(m.param2) == GUIDED:
-                    self.guided.append(t)
+    def on_message(self, downlink: bool, m: mav.MAVLink_message, t: float) -> None:
+        kind = m.get_type()
+        if downlink and kind == "HEARTBEAT" and m.get_srcComponent() == 1:
+            self.vehicle_mode = m.custom_mode
+        elif (not downlink and kind == "COMMAND_LONG"
+              and m.command == mav.MAV_CMD_DO_SET_MODE):
+            self.last_mode_cmd = (int(m.param2), t)
+            if int(m.param2) == GUIDED:
+                self.guided.append(t)
 
     def idle(self, now: float) -> bool:
         """In AUTO, and the companion's last mode command (if any) was AUTO >= 1 s ago."""
@@ -239,43 +200,8 @@ class Relay:
         return self.vehicle_mode == AUTO and (last is None or (last[0] == AUTO
                                                                 and now - last[1] >= 1.0))
 
-    def close(self) -> None:
-        self._stop.set()
-        self._thread.join(5.0)
-        self._vehicle_side.close()
-        self._companion_side.close()
-
 
 # ---------------------------------------------------------------------------- processes
-
-@contextlib.contextmanager
-def _process(args: list[str], log: Path) -> Iterator[subprocess.Popen]:
-    """A child process logging to ``log``; SIGTERM on the way out, SIGKILL if it hangs."""
-    with log.open("w") as out:
-        proc = subprocess.Popen(args, cwd=REPO, stdout=out, stderr=subprocess.STDOUT,
-                                stdin=subprocess.DEVNULL, start_new_session=True)
-    try:
-        yield proc
-    finally:
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGTERM)
-            try:
-                proc.wait(15.0)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait(5.0)
-
-
-def health_lines(log: Path) -> list[tuple[float, dict[str, Any]]]:
-    """(wall time, health dict) of every complete health line the companion logged."""
-    out = []
-    for line in log.read_text().split("\n")[:-1]:
-        stamp, sep, body = line.partition(" INFO health ")
-        if sep:
-            t = datetime.strptime(stamp, "%Y-%m-%d %H:%M:%S,%f").timestamp()
-            out.append((t, json.loads(body)))
-    return out
-
 
 def cpu_s(pid: int) -> float:
     """User + system CPU seconds of ``pid`` (all threads), from ``/proc/PID/stat``."""
@@ -290,19 +216,6 @@ def rss_mb(pid: int) -> float:
             if line.startswith("VmRSS:"):
                 return int(line.split()[1]) / 1024.0
     return math.nan
-
-
-def _wait(cond: Any, timeout_s: float, procs: dict[str, tuple[subprocess.Popen, Path]],
-          what: str) -> None:
-    end = time.monotonic() + timeout_s
-    while not cond():
-        for name, (proc, log) in procs.items():
-            if proc.poll() is not None:
-                raise RuntimeError(f"{name} exited ({proc.returncode}) waiting for {what}: "
-                                   + log.read_text()[-2000:])
-        if time.monotonic() > end:
-            raise RuntimeError(f"timed out waiting for {what}")
-        time.sleep(0.1)
 
 
 def _config(tmp: Path, lasers: Lasers, radar: Radar, port: int, rate_hz: float) -> Path:
@@ -354,21 +267,21 @@ def measure(seconds: float, rate_hz: float, cycle_s: float, out: Path,
     radar.start()
     mission = tmp / "circuit.waypoints"
     write_wpl(mission, circuit_mission())
-    cport, tport, gport = _free_udp_port(), _free_udp_port(), _free_udp_port()
+    cport, tport, gport = free_udp_port(), free_udp_port(), free_udp_port()
     cfg = _config(tmp, lasers, radar, cport, rate_hz)
     comp_log, sitl_log = tmp / "companion.log", tmp / "sitl.log"
     relay = Relay(tport, cport)
     try:
         prof = ([sys.executable, "-m", "cProfile", "-o", str(tmp / "companion.prof")]
                 if profile else [])
-        with _process([*prof, str(BIN / "companion"), "run", "--config", str(cfg)],
+        with child_process([*prof, str(BIN / "companion"), "run", "--config", str(cfg)],
                       comp_log) as comp, \
-             _process([str(BIN / "sitl"), "autopilot", "--mission", str(mission),
+             child_process([str(BIN / "sitl"), "autopilot", "--mission", str(mission),
                        "--companion", f"udp:127.0.0.1:{tport}",
                        "--gcs", f"udp:127.0.0.1:{gport}",
                        "--truth-log", str(tmp / "truth.jsonl")], sitl_log) as sitl:
             procs = {"companion": (comp, comp_log), "sitl": (sitl, sitl_log)}
-            _wait(lambda: any(h["mission"]["downloads"] >= 1 and h["phase"] != "failsafe"
+            wait_until(lambda: any(h["mission"]["downloads"] >= 1 and h["phase"] != "failsafe"
                               for _, h in health_lines(comp_log)),
                   START_TIMEOUT_S, procs, "the companion to have the mission")
             cpu0, wall0, t0 = cpu_s(comp.pid), time.monotonic(), time.time()
@@ -388,7 +301,7 @@ def measure(seconds: float, rate_hz: float, cycle_s: float, out: Path,
             time.sleep(0.3)  # what was written is read
             sent = lasers.sent + radar.sent
             silent_at = time.time()
-            _wait(lambda: any(t > silent_at for t, _ in health_lines(comp_log)),
+            wait_until(lambda: any(t > silent_at for t, _ in health_lines(comp_log)),
                   HEALTH_WAIT_S, procs, "a health line after the emulators stopped")
             after = next(h for t, h in health_lines(comp_log) if t > silent_at)
             window = [h for t, h in health_lines(comp_log) if t0 + 1.0 < t <= t1 + 0.5]

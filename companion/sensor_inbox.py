@@ -38,7 +38,9 @@ class UnknownSensorError(DriverError, KeyError):
     """A measurement names a sensor id that is not in the layout."""
 
 
-_Look = tuple[np.ndarray, np.ndarray, float, float, float]  # ranges, bearings, σ_r, σ_a, t
+# ranges, bearings, σ_r, σ_a, t; one beam's range and bearing may be numbers (range None:
+# no return), arrays are built when a step takes the look
+_Look = tuple[np.ndarray | float | None, np.ndarray | float, float, float, float]
 
 
 @dataclass
@@ -82,19 +84,25 @@ class SensorInbox:
         """
         slot = self._slot(m.sensor_id)
         cfg = slot.cfg
+        t_meas = min(m.t, t) if math.isfinite(m.t) else t
+        if isinstance(m, Return) and cfg.kind != "radar":
+            # one beam: kept as its two numbers, the arrays are built if a step takes it
+            slot.width = 1
+            self._store(slot, m.range_m, m.bearing_rad,
+                        _sigma(m.sigma_range_m, cfg.sigma_range_m),
+                        _sigma(m.sigma_bearing_rad, cfg.sigma_bearing_rad), t_meas)
+            return
         if isinstance(m, Return):
             ranges = np.array([np.nan if m.range_m is None else m.range_m])
             bearings = np.array([m.bearing_rad])
-            sig_r, sig_a = m.sigma_range_m, m.sigma_bearing_rad
         else:
             ranges, bearings = m.ranges_m, m.bearings_rad
-            sig_r, sig_a = m.sigma_range_m, m.sigma_bearing_rad
+        sig_r, sig_a = m.sigma_range_m, m.sigma_bearing_rad
         if cfg.kind == "radar":
             ranges, bearings = self._pad(ranges, bearings)
         elif cfg.kind == "laser" and ranges.size != 1:
             ranges, bearings = ranges[-1:], bearings[-1:]  # a laser look is one beam
         slot.width = ranges.size
-        t_meas = min(m.t, t) if math.isfinite(m.t) else t
         self._store(slot, ranges, bearings, _sigma(sig_r, cfg.sigma_range_m),
                     _sigma(sig_a, cfg.sigma_bearing_rad), t_meas)
 
@@ -112,13 +120,15 @@ class SensorInbox:
         out_r[:r.size], out_b[:b.size] = r, b
         return out_r, out_b
 
-    def _store(self, slot: _Slot, ranges: np.ndarray, bearings: np.ndarray, sig_r: float,
-               sig_a: float, stamp: float) -> None:
+    def _store(self, slot: _Slot, ranges: np.ndarray | float | None,
+               bearings: np.ndarray | float, sig_r: float, sig_a: float, stamp: float) -> None:
         """Keep the look; ``stamp`` is its measurement time.
 
         WHY raw: an LW20 streams ~39 looks per 10 Hz step and only the last is fused, so
         its frame is built once, in ``frames`` (the same arrays, the same values; a
-        driver hands over fresh arrays per measurement and never touches them again).
+        driver hands over fresh arrays per measurement and never touches them again). A
+        single ``Return`` is kept as its range (None: no return) and bearing, not even as
+        arrays: ~780 of them a second come from two LW20s.
         """
         slot.latest = (ranges, bearings, sig_r, sig_a, stamp)
         slot.received_t = stamp
@@ -127,6 +137,9 @@ class SensorInbox:
     @staticmethod
     def _frame(slot: _Slot, look: _Look) -> SensorFrameBatch:
         ranges, bearings, sig_r, sig_a, stamp = look
+        if not isinstance(ranges, np.ndarray):  # one beam, kept as numbers
+            ranges = np.array([np.nan if ranges is None else ranges])
+            bearings = np.array([bearings])
         r = np.where(np.isfinite(ranges) & (ranges >= 0.0), ranges, np.nan)
         b = np.where(np.isfinite(bearings), bearings, 0.0)
         return SensorFrameBatch(

@@ -15,17 +15,8 @@ vehicle would not be the aircraft it thinks it steers.
 
 from __future__ import annotations
 
-import contextlib
 import json
 import math
-import select
-import socket
-import subprocess
-import sys
-import threading
-import time
-from collections.abc import Iterator
-from datetime import datetime
 from pathlib import Path
 
 import pytest
@@ -35,122 +26,43 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 from companion.config import Config, load_config
 from companion.drivers.lw20.driver import LW20Settings
 from companion.link.commands import AUTO, GUIDED
+from sitl.mavsim.relay import MavlinkRelay
+from sitl.processes import (
+    BIN,
+    REPO,
+    child_process,
+    free_udp_port,
+    health_lines,
+    stop_process,
+    wait_until,
+)
 
-REPO = Path(__file__).resolve().parent.parent
 EXAMPLES = REPO / "examples" / "tier3"
-BIN = Path(sys.executable).parent  # the console scripts, as a user runs them
 OBSTACLE = "300,0,10"  # N,E,R m: on the 150 -> 600 m leg of north.waypoints
 NEXT_WP_SEQ = 3  # MISSION_CURRENT once waypoint 2 (600 m north, past the obstacle) is reached
 START_TIMEOUT_S = 60.0  # a loaded 2-core machine imports numpy/pymavlink/JSBSim slowly
 FLIGHT_TIMEOUT_S = 120.0  # the flight itself takes ~40 s (both within pytest's 300 s)
 
 
-def _free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-class MavlinkTap:
-    """A UDP relay vehicle <-> companion that parses both directions (nothing altered).
-
-    Sits where ``sitl autopilot --companion udp:...`` sends, forwards to the companion's
-    ``udpin`` port, and sends the companion's replies back to the vehicle's socket.
-    """
+class MavlinkTap(MavlinkRelay):
+    """The relay (sitl/mavsim/relay.py), keeping what the companion sent and the vehicle's
+    MISSION_CURRENT sequence."""
 
     def __init__(self, listen_port: int, companion_port: int) -> None:
-        self._vehicle_side = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self._vehicle_side.bind(("127.0.0.1", listen_port))
-        self._companion_side = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self._companion_side.bind(("127.0.0.1", 0))
-        self._companion = ("127.0.0.1", companion_port)
-        self._vehicle: tuple[str, int] | None = None
-        self._up = mav.MAVLink(None)  # companion -> vehicle
-        self._down = mav.MAVLink(None)  # vehicle -> companion
-        self._up.robust_parsing = self._down.robust_parsing = True
         self.sent: list[mav.MAVLink_message] = []  # every message the companion sent
         self.bad_up = 0
         self.mission_seqs: list[int] = []  # the vehicle's MISSION_CURRENT.seq, on change
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="mavlink-tap", daemon=True)
-        self._thread.start()
+        super().__init__(listen_port, companion_port)
 
-    def _run(self) -> None:
-        socks = [self._vehicle_side, self._companion_side]
-        while not self._stop.is_set():
-            ready, _, _ = select.select(socks, [], [], 0.1)
-            for s in ready:
-                data, addr = s.recvfrom(65536)
-                with contextlib.suppress(OSError):  # the other end not up (yet)
-                    if s is self._vehicle_side:
-                        self._vehicle = addr
-                        self._companion_side.sendto(data, self._companion)
-                    elif self._vehicle is not None:
-                        self._vehicle_side.sendto(data, self._vehicle)
-                self._parse(s is self._vehicle_side, data)
-
-    def _parse(self, downlink: bool, data: bytes) -> None:
-        for m in (self._down if downlink else self._up).parse_buffer(data) or []:
-            if downlink:
-                if m.get_type() == "MISSION_CURRENT" and (
-                        not self.mission_seqs or self.mission_seqs[-1] != m.seq):
-                    self.mission_seqs.append(m.seq)
-            elif m.get_type() == "BAD_DATA":
-                self.bad_up += 1
-            else:
-                self.sent.append(m)
-
-    def close(self) -> None:
-        self._stop.set()
-        self._thread.join(5.0)
-        self._vehicle_side.close()
-        self._companion_side.close()
-
-
-@contextlib.contextmanager
-def _process(args: list[str], log: Path) -> Iterator[subprocess.Popen]:
-    """A child process logging to ``log``; SIGTERM on the way out, SIGKILL if it hangs."""
-    with log.open("w") as out:
-        proc = subprocess.Popen(args, cwd=REPO, stdout=out, stderr=subprocess.STDOUT,
-                                stdin=subprocess.DEVNULL, start_new_session=True)
-    try:
-        yield proc
-    finally:
-        stop(proc)
-
-
-def stop(proc: subprocess.Popen) -> int:
-    if proc.poll() is None:
-        proc.terminate()
-        try:
-            proc.wait(15.0)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(5.0)
-    return proc.returncode
-
-
-def _health_lines(log: Path) -> list[tuple[float, dict]]:
-    """(wall time, health dict) of every health line the companion logged."""
-    out = []
-    for line in log.read_text().split("\n")[:-1]:  # complete lines only: it is being written
-        stamp, sep, body = line.partition(" INFO health ")
-        if sep:
-            t = datetime.strptime(stamp, "%Y-%m-%d %H:%M:%S,%f").timestamp()
-            out.append((t, json.loads(body)))
-    return out
-
-
-def _wait(cond, timeout_s: float, procs: dict[str, tuple[subprocess.Popen, Path]],
-          what: str) -> None:
-    end = time.monotonic() + timeout_s
-    while not cond():
-        for name, (proc, log) in procs.items():
-            assert proc.poll() is None, f"{name} exited ({proc.returncode}) waiting for {what}:\n" \
-                + log.read_text()[-3000:]
-        assert time.monotonic() < end, f"timed out waiting for {what}:\n" + "\n".join(
-            f"--- {n}\n{log.read_text()[-3000:]}" for n, (_, log) in procs.items())
-        time.sleep(0.2)
+    def on_message(self, downlink: bool, m: mav.MAVLink_message, t: float) -> None:
+        if downlink:
+            if m.get_type() == "MISSION_CURRENT" and (
+                    not self.mission_seqs or self.mission_seqs[-1] != m.seq):
+                self.mission_seqs.append(m.seq)
+        elif m.get_type() == "BAD_DATA":
+            self.bad_up += 1
+        else:
+            self.sent.append(m)
 
 
 def _collapse(values: list[int]) -> list[int]:
@@ -169,27 +81,27 @@ def _config(tmp_path: Path, companion_port: int, pty: Path) -> tuple[Path, Confi
 
 @pytest.mark.slow
 def test_deployed_companion_with_its_lw20_driver_avoids_the_obstacle_in_real_time(tmp_path):
-    companion_port, tap_port, gcs_port = _free_udp_port(), _free_udp_port(), _free_udp_port()
+    companion_port, tap_port, gcs_port = free_udp_port(), free_udp_port(), free_udp_port()
     pty = tmp_path / "ttyLW20"
     cfg_path, cfg = _config(tmp_path, companion_port, pty)
     truth = tmp_path / "truth.jsonl"
     comp_log, sitl_log = tmp_path / "companion.log", tmp_path / "sitl.log"
     tap = MavlinkTap(tap_port, companion_port)
     try:
-        with _process([str(BIN / "companion"), "run", "--config", str(cfg_path)],
+        with child_process([str(BIN / "companion"), "run", "--config", str(cfg_path)],
                       comp_log) as comp:
             procs = {"companion": (comp, comp_log)}
-            _wait(lambda: _health_lines(comp_log), START_TIMEOUT_S, procs, "the companion")
-            with _process([str(BIN / "sitl"), "autopilot",
+            wait_until(lambda: health_lines(comp_log), START_TIMEOUT_S, procs, "the companion")
+            with child_process([str(BIN / "sitl"), "autopilot",
                            "--mission", str(EXAMPLES / "north.waypoints"),
                            "--companion", f"udp:127.0.0.1:{tap_port}",
                            "--gcs", f"udp:127.0.0.1:{gcs_port}", "--obstacle", OBSTACLE,
                            "--truth-log", str(truth), "--lw20-pty", str(pty),
                            "--layout", str(cfg_path)], sitl_log) as sitl:
                 procs["sitl"] = (sitl, sitl_log)
-                _wait(lambda: tap.mission_seqs and tap.mission_seqs[-1] >= NEXT_WP_SEQ,
+                wait_until(lambda: tap.mission_seqs and tap.mission_seqs[-1] >= NEXT_WP_SEQ,
                       START_TIMEOUT_S + FLIGHT_TIMEOUT_S, procs, "the next waypoint")
-                assert stop(comp) == 0, comp_log.read_text()[-3000:]
+                assert stop_process(comp) == 0, comp_log.read_text()[-3000:]
             assert sitl.returncode == 0 and "stopped at" in sitl_log.read_text()
     finally:
         tap.close()
@@ -218,7 +130,7 @@ def test_deployed_companion_with_its_lw20_driver_avoids_the_obstacle_in_real_tim
     assert heads and all(0.0 <= m.param2 < 360.0 and m.param1 == 0 for m in heads)
 
     # the companion's own account: one engagement, one hand-back, the driver healthy
-    lines = _health_lines(comp_log)
+    lines = health_lines(comp_log)
     last = lines[-1][1]
     assert last["engagements"] == 1 and last["hand_backs"] == 1, last
     assert last["bad_guidance_records"] == 0 and last["refusals"] == {}

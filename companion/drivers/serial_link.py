@@ -9,6 +9,7 @@ apart from "the recording is over, stop" (``LinkExhaustedError``).
 from __future__ import annotations
 
 import asyncio
+import math
 from typing import Protocol
 
 import serial
@@ -39,42 +40,119 @@ class SerialLink(Protocol):
     async def close(self) -> None: ...
 
 
-class PyserialLink:
-    """A real serial port (or pty) through pyserial-asyncio-fast streams."""
+class _ReadBuffer(asyncio.Protocol):
+    """What the transport delivers, kept until ``PyserialLink.read`` takes it."""
 
-    def __init__(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
-        self._reader = reader
-        self._writer = writer
+    def __init__(self) -> None:
+        self.buffer = bytearray()
+        self.lost: Exception | None = None
+        self._waiter: asyncio.Future[None] | None = None
+
+    def data_received(self, data: bytes) -> None:
+        self.buffer += data
+        self._wake()
+
+    def connection_lost(self, exc: Exception | None) -> None:
+        self.lost = exc if exc is not None else LinkLostError("serial port closed")
+        self._wake()
+
+    def _wake(self) -> None:
+        if self._waiter is not None and not self._waiter.done():
+            self._waiter.set_result(None)
+
+    async def wait(self) -> None:
+        """Until there are bytes or the port is gone."""
+        while not self.buffer and self.lost is None:
+            self._waiter = asyncio.get_running_loop().create_future()
+            try:
+                await self._waiter
+            finally:
+                self._waiter = None
+
+
+class PyserialLink:
+    """A real serial port (or pty) through a pyserial-asyncio-fast transport.
+
+    ``min_read_interval_s``: at most one read per interval; between reads the port is
+    not watched (``pause_reading``) and its bytes wait in the kernel's buffer, so one
+    wake-up of the event loop takes all that came, read straight off the port
+    (``transport.serial``) while bytes keep coming; the transport watches the port
+    again only when it has nothing. WHY: an LW20 streaming at 388 Hz otherwise wakes
+    the loop for every 9-byte packet, and on this class of machine a wake-up (epoll,
+    the transport, the driver's task) costs far more than decoding the packet
+    (docs/companion.md "Onboard cost"). The next read is due at the next multiple of
+    the interval on the loop's clock (not a full interval after the last one), the same
+    instants for every link with that interval, so two LW20s are read in the same
+    wake-up. The price: a packet is read
+    (and stamped) up to that interval after it arrived.
+    """
+
+    def __init__(self, transport: serial_asyncio_fast.SerialTransport, protocol: _ReadBuffer,
+                 min_read_interval_s: float = 0.0) -> None:
+        self._transport = transport
+        self._protocol = protocol
+        self.min_read_interval_s = min_read_interval_s
+        self._next_read_t = -math.inf
+
+    def _take(self) -> bytes:
+        data = bytes(self._protocol.buffer)
+        self._protocol.buffer.clear()
+        return data
+
+    async def _read_held_off(self) -> bytes:
+        """Sleep to the next read instant with the port unwatched, then take what came."""
+        loop = asyncio.get_running_loop()
+        wait = self._next_read_t - loop.time()
+        if wait > 0.0:
+            self._transport.pause_reading()
+            await asyncio.sleep(wait)
+        c = self.min_read_interval_s
+        self._next_read_t = (math.floor(loop.time() / c) + 1) * c
+        port = self._transport.serial
+        data = self._take()  # what the transport read before it was paused comes first
+        if port is not None and not self._transport.is_closing():
+            waiting = port.in_waiting
+            if waiting:
+                data += port.read(waiting)
+        if not data:
+            self._transport.resume_reading()
+        return data
 
     async def read(self) -> bytes:
         try:
-            data = await self._reader.read(4096)
+            if self.min_read_interval_s > 0.0 and self._protocol.lost is None:
+                data = await self._read_held_off()
+                if data:
+                    return data
+            await self._protocol.wait()
         except (serial.SerialException, OSError) as exc:
             raise LinkLostError(str(exc)) from exc
-        if not data:
-            raise LinkLostError("serial port closed")
-        return data
+        if self._protocol.buffer:
+            return self._take()
+        lost = self._protocol.lost
+        raise lost if isinstance(lost, LinkLostError) else LinkLostError(str(lost))
 
     async def write(self, data: bytes) -> None:
-        if self._writer.is_closing():
+        if self._transport.is_closing():
             raise LinkLostError("serial port closed")
         try:
-            self._writer.write(data)
-            await self._writer.drain()
+            self._transport.write(data)
         except (serial.SerialException, OSError) as exc:
             raise LinkLostError(str(exc)) from exc
 
     async def close(self) -> None:
-        self._writer.close()
+        self._transport.close()
 
 
-async def open_serial_link(port: str, baud: int) -> PyserialLink:
+async def open_serial_link(port: str, baud: int, min_read_interval_s: float = 0.0
+                           ) -> PyserialLink:
     """Open ``port`` at ``baud`` 8N1, no flow control (LW20 defaults, docs/protocols.md §1.1).
 
     Raises ``OSError`` (incl. ``serial.SerialException``) if the port does not exist yet;
     the driver keeps retrying, which is how an unplugged device is picked up again.
     """
-    reader, writer = await serial_asyncio_fast.open_serial_connection(
-        url=port, baudrate=baud, bytesize=8, parity="N", stopbits=1, rtscts=False,
-        xonxoff=False)
-    return PyserialLink(reader, writer)
+    transport, protocol = await serial_asyncio_fast.create_serial_connection(
+        asyncio.get_running_loop(), _ReadBuffer, url=port, baudrate=baud, bytesize=8,
+        parity="N", stopbits=1, rtscts=False, xonxoff=False)
+    assert isinstance(protocol, _ReadBuffer)
+    return PyserialLink(transport, protocol, min_read_interval_s)

@@ -27,7 +27,6 @@ from can.exceptions import error_check
 from can.interfaces.slcan import slcanBus
 
 
-
 class BulkSlcanBus(slcanBus):
     """``slcanBus`` with a bulk ``_read``; the constructor's arguments are python-can's."""
 

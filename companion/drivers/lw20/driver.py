@@ -93,6 +93,9 @@ class LW20Settings:
     scan_offset_rad: float = 0.0
     scan_use_last_return: bool = False
     queue_limit: int = 4096
+    # at most one read of the port per interval (PyserialLink): ~2 packets at 388 Hz per
+    # wake-up of the loop instead of one; a packet is stamped up to this much late
+    min_read_interval_s: float = 0.005
 
     def __post_init__(self) -> None:
         checks: list[tuple[str, bool, str]] = [
@@ -154,16 +157,19 @@ class LW20Driver(AsyncClosing):
         self.capture = capture
         self.product: str | None = None
         self.rate_code: int | None = None
-        self._opener = opener or (lambda: open_serial_link(settings.port, settings.baud))
+        self._opener = opener or (lambda: open_serial_link(
+            settings.port, settings.baud, settings.min_read_interval_s))
         self._replies: dict[str | int, bytes | tuple[str, ...]] = {}
         self._waiting: dict[str | int, asyncio.Event] = {}
         self._mmi = mmi.MmiStreamParser()
         self._lwnx = lwnx.LwnxStreamParser(settings.lwnx_max_payload)
+        self._lwnx_mask = settings.lwnx_mask  # settings are frozen: computed once
         self._scan = ScanAssembler(
             settings.sensor_id, settings.sigma_range_m, settings.sigma_bearing_rad,
             angle_sign=settings.scan_angle_sign, angle_offset_rad=settings.scan_offset_rad)
         self._last_good_loop_t = 0.0
         self._task: asyncio.Task[None] | None = None
+        self._control_task: asyncio.Task[None] | None = None
 
     # ------------------------------------------------------------------ public API
 
@@ -237,35 +243,51 @@ class LW20Driver(AsyncClosing):
     # ------------------------------------------------------------------ session
 
     async def _session(self, link: SerialLink, sink: Sink) -> None:
+        """Read and decode until the link is lost; a watchdog re-initialises on silence.
+
+        WHY a watchdog task rather than a timeout around each read: at 388 Hz a timeout
+        per read is a timer armed and cancelled ~400 times a second per laser, for a
+        deadline that moves only when a good frame comes. The watchdog sleeps until
+        ``silence_s`` after the last good frame and re-checks, so the re-initialisation
+        happens at the same moment, and a read costs only itself.
+        """
         loop = asyncio.get_running_loop()
         self._last_good_loop_t = loop.time()
-        control = asyncio.create_task(self._control(link))
+        self._control_task = asyncio.create_task(self._control(link))
+        watchdog = asyncio.create_task(self._watch_silence(link))
         try:
             while True:
-                wait = self._last_good_loop_t + self.settings.silence_s - loop.time()
-                try:
-                    # asyncio.timeout, not wait_for: on 3.11 wait_for can swallow a
-                    # cancellation that races with a completed read, and the driver
-                    # would then never stop (seen as a hung probe under load).
-                    async with asyncio.timeout(max(wait, 0.0)):
-                        data = await link.read()
-                except TimeoutError:
-                    log.info("LW20 %s: %.1f s without a reading, re-initialising",
-                             self.settings.sensor_id, self.settings.silence_s)
-                    self.counters.mark_reconnect()
-                    control.cancel()
-                    control = asyncio.create_task(self._control(link))
-                    self._last_good_loop_t = loop.time()
-                    continue
+                data = await link.read()
                 t = self.clock()
                 if self.capture is not None:
                     self.capture.serial(t, "rx", data)
                 if self._decode(t, data, sink):
                     self._last_good_loop_t = loop.time()
         finally:
-            control.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await control
+            watchdog.cancel()
+            control, self._control_task = self._control_task, None
+            if control is not None:
+                control.cancel()
+            for task in (watchdog, control):
+                if task is not None:
+                    with contextlib.suppress(asyncio.CancelledError):
+                        await task
+
+    async def _watch_silence(self, link: SerialLink) -> None:
+        """No good frame for ``silence_s``: restart the control task (re-initialise)."""
+        loop = asyncio.get_running_loop()
+        while True:
+            wait = self._last_good_loop_t + self.settings.silence_s - loop.time()
+            if wait > 0.0:
+                await asyncio.sleep(wait)
+                continue
+            log.info("LW20 %s: %.1f s without a reading, re-initialising",
+                     self.settings.sensor_id, self.settings.silence_s)
+            self.counters.mark_reconnect()
+            if self._control_task is not None:
+                self._control_task.cancel()
+            self._control_task = asyncio.create_task(self._control(link))
+            self._last_good_loop_t = loop.time()
 
     def _decode(self, t: float, data: bytes, sink: Sink) -> bool:
         """Decode one rx chunk; True if it held at least one good measurement frame."""
@@ -315,7 +337,7 @@ class LW20Driver(AsyncClosing):
     def _on_lwnx(self, t: float, pkt: lwnx.Packet, sink: Sink) -> bool:
         if pkt.cmd == lwnx.CMD_DISTANCE_DATA and not pkt.write:
             try:
-                values = lwnx.decode_distance_data(pkt.data, self.settings.lwnx_mask)
+                values = lwnx.decode_distance_data(pkt.data, self._lwnx_mask)
             except lwnx.LwnxError:
                 self.counters.mark_malformed()
                 return False

@@ -16,6 +16,7 @@ Pure: the driver and the SITL emulator both use these functions.
 from __future__ import annotations
 
 import binascii
+import functools
 import struct
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
@@ -251,10 +252,18 @@ def encode_distance_data(values: Mapping[str, int], mask: int) -> bytes:
         raise LwnxError(f"cannot encode distance data {dict(values)!r}: {exc}") from exc
 
 
+@functools.lru_cache(maxsize=64)
+def _distance_layout(mask: int) -> tuple[tuple[str, ...], struct.Struct]:
+    """The field names of ``mask`` and their int16 LE layout, built once per mask
+    (cmd 44 is decoded ~400 times a second per laser)."""
+    names = fields_of(mask)
+    return names, struct.Struct(f"<{len(names)}h")
+
+
 def decode_distance_data(data: bytes, mask: int) -> dict[str, int]:
     """Inverse of ``encode_distance_data``; the length must match the mask."""
-    names = fields_of(mask)
-    if len(data) != 2 * len(names):
+    names, layout = _distance_layout(mask)
+    if len(data) != layout.size:
         raise LwnxError(f"cmd 44 payload of {len(data)} bytes, mask 0x{mask:X} needs "
-                        f"{2 * len(names)}")
-    return dict(zip(names, struct.unpack(f"<{len(names)}h", data), strict=True))
+                        f"{layout.size}")
+    return dict(zip(names, layout.unpack(data), strict=True))
