@@ -12,7 +12,10 @@ Both batch sizes are measured in the same run, interleaved, each step timed alon
 figure is the median over steps and repeats (the machine is shared and noisy).
 
 Usage: ``python benchmarks/core.py [--json]``. ``--json`` prints one object
-``{"us_per_lane_b1", "us_per_lane_b1500", "ratio"}`` with ratio = b1 / b1500.
+``{"us_per_lane_b1", "us_per_lane_b1500", "ratio", "cpu_ms_b1", "cpu_ms_p99_b1",
+"step_ms_b1"}`` with ratio = b1 / b1500 (wall time). ``cpu_ms_*`` is the step's CPU time
+(``time.thread_time``): less sensitive to what else runs on a shared machine than the
+wall time, and what a slower core scales (docs/companion.md "Onboard cost").
 """
 
 from __future__ import annotations
@@ -102,6 +105,7 @@ class Lane:
     avoid: AvoidState
     times: list[float]
     fusion_times: list[float]
+    cpu_times: list[float]
     engaged: float = 0.0
     tracks: float = 0.0
 
@@ -113,18 +117,21 @@ def _new_lane(cfg: Config, b: int, seed: int) -> Lane:
     path = PathBatch(np.tile(np.array([[0.0, 0.0], [400.0, 0.0]]), (b, 1, 1)),
                      np.full(b, 2, dtype=np.int64))
     return Lane(b, scenes, path, init_tracker(b, cfg, len(cfg.sensors)),
-                init_avoid_state(path, cfg), [], [])
+                init_avoid_state(path, cfg), [], [], [])
 
 
 def _step(cfg: Config, lane: Lane, k: int, timed: bool) -> None:
     ego, frames = lane.scenes[k]
+    c0 = time.thread_time()
     t0 = time.perf_counter()
     lane.tracker = fusion_step(lane.tracker, frames, ego, k * DT, cfg)
     t1 = time.perf_counter()
     g, lane.avoid = guidance_step(lane.avoid, ego, lane.tracker.tracks, lane.path, DT, cfg,
                                   120.0)
     t2 = time.perf_counter()
+    c2 = time.thread_time()
     if timed:
+        lane.cpu_times.append(c2 - c0)
         lane.times.append(t2 - t0)
         lane.fusion_times.append(t1 - t0)
         lane.engaged = float(g.engaged.mean())
@@ -147,6 +154,9 @@ def measure() -> dict[str, float]:
         total = np.median([t for lane in lanes for t in lane.times])
         fus = np.median([t for lane in lanes for t in lane.fusion_times])
         out[f"step_ms_b{b}"] = total * 1e3
+        cpu = [t for lane in lanes for t in lane.cpu_times]
+        out[f"cpu_ms_b{b}"] = float(np.median(cpu)) * 1e3
+        out[f"cpu_ms_p99_b{b}"] = float(np.percentile(cpu, 99)) * 1e3
         out[f"fusion_ms_b{b}"] = fus * 1e3
         out[f"guidance_ms_b{b}"] = np.median(
             [a - f for lane in lanes for a, f in zip(lane.times, lane.fusion_times, strict=True)]
@@ -166,14 +176,18 @@ def main() -> None:
     if args.json:
         print(json.dumps({"us_per_lane_b1": round(m["us_per_lane_b1"], 3),
                           "us_per_lane_b1500": round(m[f"us_per_lane_b{BIG}"], 3),
-                          "ratio": round(ratio, 1)}))
+                          "ratio": round(ratio, 1),
+                          "cpu_ms_b1": round(m["cpu_ms_b1"], 3),
+                          "cpu_ms_p99_b1": round(m["cpu_ms_p99_b1"], 3),
+                          "step_ms_b1": round(m["step_ms_b1"], 3)}))
         return
     print(f"core step (fusion_step + guidance_step), 3 sensors, K = 4, dt = {DT} s, "
           f"median of {REPEATS} x {TIMED_STEPS} steps")
-    print(f"{'B':>6} {'step ms':>9} {'fusion ms':>10} {'guidance ms':>12} {'us/lane':>9} "
-          f"{'tracks/lane':>12} {'engaged':>8}")
+    print(f"{'B':>6} {'step ms':>9} {'CPU ms':>8} {'fusion ms':>10} {'guidance ms':>12} "
+          f"{'us/lane':>9} {'tracks/lane':>12} {'engaged':>8}")
     for b in (1, BIG):
-        print(f"{b:>6} {m[f'step_ms_b{b}']:>9.3f} {m[f'fusion_ms_b{b}']:>10.3f} "
+        print(f"{b:>6} {m[f'step_ms_b{b}']:>9.3f} {m[f'cpu_ms_b{b}']:>8.3f} "
+              f"{m[f'fusion_ms_b{b}']:>10.3f} "
               f"{m[f'guidance_ms_b{b}']:>12.3f} {m[f'us_per_lane_b{b}']:>9.3f} "
               f"{m[f'tracks_b{b}']:>12.2f} {m[f'engaged_b{b}']:>8.2f}")
     print(f"ratio (per-lane b1 / b{BIG}): {ratio:.1f}  (target >= 25); "
