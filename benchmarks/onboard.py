@@ -17,7 +17,9 @@ Four parts on the wall clock, as on the bench:
 Figures, over ``--seconds`` (60) after the companion has the mission:
 
 - ``cpu_pct``: the companion's CPU time (``/proc/PID/stat`` utime + stime, all its threads)
-  over the wall time, % of one core; ``rss_mb``: its VmRSS at the end.
+  over the wall time, % of one core; ``cpu_pct_main_thread`` the part of its main thread
+  (the event loop: the LW20 drivers, the inbox, the step, MAVLink; the rest is the CAN
+  driver's worker thread); ``rss_mb``: its VmRSS at the end.
 - ``frames_processed_share``: the frames its drivers decoded (the health line's
   ``drivers.*.frames``) over the frames the emulators sent (LW20 distance packets, T-79
   SOF/target/EOF frames), both counted from the start until the emulators fall silent at
@@ -203,11 +205,21 @@ class Relay(MavlinkRelay):
 
 # ---------------------------------------------------------------------------- processes
 
-def cpu_s(pid: int) -> float:
-    """User + system CPU seconds of ``pid`` (all threads), from ``/proc/PID/stat``."""
-    with open(f"/proc/{pid}/stat", encoding="ascii") as f:
+def _stat_cpu_s(path: str) -> float:
+    with open(path, encoding="ascii") as f:
         fields = f.read().rsplit(")", 1)[1].split()
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def cpu_s(pid: int) -> float:
+    """User + system CPU seconds of ``pid`` (all threads), from ``/proc/PID/stat``."""
+    return _stat_cpu_s(f"/proc/{pid}/stat")
+
+
+def main_thread_cpu_s(pid: int) -> float:
+    """CPU seconds of ``pid``'s main thread (the asyncio loop), ``/proc/PID/task/PID/stat``;
+    the rest of ``cpu_s`` is its other threads (the CAN driver's worker)."""
+    return _stat_cpu_s(f"/proc/{pid}/task/{pid}/stat")
 
 
 def rss_mb(pid: int) -> float:
@@ -285,6 +297,7 @@ def measure(seconds: float, rate_hz: float, cycle_s: float, out: Path,
                               for _, h in health_lines(comp_log)),
                   START_TIMEOUT_S, procs, "the companion to have the mission")
             cpu0, wall0, t0 = cpu_s(comp.pid), time.monotonic(), time.time()
+            main0 = main_thread_cpu_s(comp.pid)
             end = wall0 + seconds
             next_onset = wall0 + 1.0
             while time.monotonic() < end:
@@ -295,6 +308,7 @@ def measure(seconds: float, rate_hz: float, cycle_s: float, out: Path,
                     next_onset = now + cycle_s
                 time.sleep(0.02)
             cpu1, wall1, t1 = cpu_s(comp.pid), time.monotonic(), time.time()
+            main1 = main_thread_cpu_s(comp.pid)
             rss = rss_mb(comp.pid)
             time.sleep(0.5)
             lasers.silent = radar.silent = True
@@ -328,6 +342,7 @@ def measure(seconds: float, rate_hz: float, cycle_s: float, out: Path,
         "seconds": round(wall1 - wall0, 1),
         "guidance_rate_hz": rate_hz,
         "cpu_pct": round(100.0 * (cpu1 - cpu0) / (wall1 - wall0), 2),
+        "cpu_pct_main_thread": round(100.0 * (main1 - main0) / (wall1 - wall0), 2),
         "rss_mb": round(rss, 1),
         "frames_sent": sent, "frames_decoded": decoded,
         "frames_processed_share": round(decoded / sent, 5) if sent else None,
@@ -335,6 +350,7 @@ def measure(seconds: float, rate_hz: float, cycle_s: float, out: Path,
         "latency_ms_p50": pct(50), "latency_ms_p99": pct(99),
         "latency_ms_max": round(float(lat.max()), 2) if lat.size else None,
         "onsets": len(obstacle.onsets), "missed": missed,
+        "latencies_ms": [round(v, 1) for v in latencies],
         "loop_jitter_ms_p99": round(max(lp["period_ms_p99"] - period_ms for lp in loops), 3)
         if loops else None,
         "step_ms_p50": float(np.median([lp["step_ms_p50"] for lp in loops])) if loops else None,

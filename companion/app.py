@@ -16,7 +16,10 @@ decision; this module only owns time, I/O and scheduling:
   stale-sensor failsafe keeps the companion from engaging. Measurements keep their
   driver's time stamp into fusion.
 - The guidance loop at ``guidance_rate_hz`` on the loop's monotonic clock (no drift: the
-  next tick is scheduled from the previous one, and skipped ticks are counted).
+  next tick is scheduled from the previous one, and skipped ticks are counted). Its
+  phase: each tick falls just after an instant at which the serial drivers read their
+  ports (companion/drivers/serial_link.py ``after_read_grid``), so what they read then
+  is fused by that tick.
 - Health: ``CompanionCore.health``, the drivers' counters (``drivers.base.snapshot``)
   and the loop's timing over the last window (``LoopTiming``: the tick period and the
   step's duration, p50/p99) logged as one line ``health {json}`` every
@@ -53,6 +56,7 @@ from companion.config import (
 )
 from companion.core import CompanionCore, check_supported
 from companion.drivers.base import BACKENDS, SensorDriver, lookup, snapshot
+from companion.drivers.serial_link import after_read_grid
 from companion.errors import DriverConfigError
 from companion.link.transport import MavlinkLink, parse_endpoint
 from companion.sensor_inbox import UnknownSensorError
@@ -239,6 +243,9 @@ class CompanionApp:
                  for n, s in self.drivers.items()]
         period = 1.0 / mc.guidance_rate_hz
         next_t = next_health = loop.time()
+        # the ticks after this one just after the serial links' read instants
+        # (serial_link.after_read_grid): the second comes 0-10 ms more than a period later
+        next_t = after_read_grid(next_t + period) - period
         try:
             while not self._stopping.is_set():
                 now = loop.time()
@@ -254,7 +261,7 @@ class CompanionApp:
                 next_t += period
                 if next_t < loop.time():
                     self.overruns += 1
-                    next_t = loop.time() + period
+                    next_t = after_read_grid(loop.time() + period)
                 with contextlib.suppress(TimeoutError):
                     async with asyncio.timeout(max(0.0, next_t - loop.time())):
                         await self._stopping.wait()

@@ -1,9 +1,11 @@
-"""``PyserialLink`` on a pty: every byte in order, reads held off, a vanished port is lost."""
+"""``PyserialLink`` on a pty (every byte in order, reads held off to the grid, a vanished port
+is lost) and the app's ticks just after the grid's read instants."""
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
+import itertools
 import math
 import os
 import threading
@@ -11,8 +13,19 @@ import time
 import tty
 
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
-from companion.drivers.serial_link import LinkLostError, open_serial_link
+from companion.app import CompanionApp, MavlinkLink
+from companion.config import parse_config
+from companion.drivers.serial_link import (
+    READ_GRID_S,
+    TICK_AFTER_READ_S,
+    LinkLostError,
+    after_read_grid,
+    open_serial_link,
+)
+from sitl.processes import free_udp_port
 
 
 def _pty() -> tuple[int, str]:
@@ -100,3 +113,42 @@ def test_a_port_that_goes_away_is_a_lost_link(interval_s: float) -> None:
         await link.close()
 
     asyncio.run(run())
+
+
+@given(st.floats(0.0, 1e6, allow_nan=False), st.sampled_from([0.005, 0.01, 0.02]))
+def test_after_read_grid_is_the_next_tick_instant_behind_a_read_instant(t: float,
+                                                                       grid: float) -> None:
+    tick = after_read_grid(t, grid)
+    assert t - 1e-9 <= tick < t + grid + 1e-9
+    k = (tick - TICK_AFTER_READ_S) / grid
+    assert abs(k - round(k)) < 1e-6 * max(1.0, k)
+
+
+def test_the_apps_ticks_fall_just_after_the_read_instants() -> None:
+    """After the first tick, every tick is scheduled TICK_AFTER_READ_S after a multiple of
+    READ_GRID_S (the held-off LW20 reads): the tick fuses what was read then."""
+    port = free_udp_port()
+    cfg = parse_config({"mavlink": {"endpoint": f"udpin:127.0.0.1:{port}"},
+                        "sensors": [{"id": "lw20", "kind": "laser"}]})
+    app = CompanionApp(cfg, drivers={})
+    ticks: list[float] = []
+    step = app.core.step
+
+    def recording(t: float) -> list:
+        ticks.append(t)
+        return step(t)
+
+    app.core.step = recording  # type: ignore[method-assign]
+
+    async def main() -> None:
+        task = asyncio.create_task(app.run(MavlinkLink(cfg.mavlink.endpoint, 1, 191)))
+        await asyncio.sleep(1.0)
+        app.stop()
+        await task
+
+    asyncio.run(main())
+    assert len(ticks) >= 6
+    late = sorted((t - TICK_AFTER_READ_S) % READ_GRID_S for t in ticks[1:])
+    assert late[len(late) // 2] < 0.004, late  # on time but for the loop's wake-up delay
+    periods = [b - a for a, b in itertools.pairwise(ticks[1:])]
+    assert sorted(periods)[len(periods) // 2] == pytest.approx(0.1, abs=0.01)

@@ -17,6 +17,20 @@ import serial_asyncio_fast
 
 from companion.errors import DriverError
 
+READ_GRID_S = 0.01  # the default held-off read instants (multiples on the loop's clock)
+TICK_AFTER_READ_S = 0.002  # a guidance tick this long after a grid instant finds its reads done
+
+
+def after_read_grid(t: float, grid_s: float = READ_GRID_S) -> float:
+    """The first instant >= ``t`` that is ``TICK_AFTER_READ_S`` after a multiple of ``grid_s``.
+
+    WHY: a guidance tick there fuses every byte the held-off serial links read at that
+    instant (they decode without waiting on I/O, so ~1 ms is plenty), so holding reads
+    off adds nothing to the measurement-to-command latency while the tick period is a
+    multiple of the grid (docs/companion.md "Onboard cost").
+    """
+    return math.ceil((t - TICK_AFTER_READ_S) / grid_s) * grid_s + TICK_AFTER_READ_S
+
 
 class LinkLostError(DriverError, ConnectionError):
     """The device disappeared (unplugged, EIO, closed): the driver re-opens the port."""

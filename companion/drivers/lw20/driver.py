@@ -38,6 +38,7 @@ from companion.drivers.lw20.distance import Verdict, classify
 from companion.drivers.lw20.rates import LWNX_MODE_RATE_HZ, MMI_LM_RATE_HZ, code_for_rate
 from companion.drivers.lw20.scan import ScanAssembler
 from companion.drivers.serial_link import (
+    READ_GRID_S,
     LinkExhaustedError,
     LinkLostError,
     SerialLink,
@@ -93,9 +94,10 @@ class LW20Settings:
     scan_offset_rad: float = 0.0
     scan_use_last_return: bool = False
     queue_limit: int = 4096
-    # at most one read of the port per interval (PyserialLink): ~2 packets at 388 Hz per
-    # wake-up of the loop instead of one; a packet is stamped up to this much late
-    min_read_interval_s: float = 0.005
+    # at most one read of the port per interval, on a grid the app's tick follows
+    # (PyserialLink): ~4 packets at 388 Hz per wake-up of the loop instead of one; a packet
+    # is stamped up to this much late
+    min_read_interval_s: float = READ_GRID_S
 
     def __post_init__(self) -> None:
         checks: list[tuple[str, bool, str]] = [
