@@ -73,6 +73,9 @@ OBSTACLE_M, CLOSING_MPS, OBSTACLE_S = 40.0, 15.0, 1.0
 RADAR_TARGETS = (TrueTarget(100.0, 0.1, 0.0), TrueTarget(110.0, -0.2, 0.0))
 START_TIMEOUT_S = 90.0  # a loaded 2-core machine imports numpy/pymavlink/JSBSim slowly
 COMMAND_TIMEOUT_S = 1.0  # an onset without a GUIDED command this soon is "missed"
+# onsets only on a straight leg: in a turn the beams sweep and the first return need not
+# be a threat on the current course, so it need not be the frame that changes the command
+STRAIGHT_YAW_RATE = math.radians(2.0)
 
 
 def write_wpl(path: Path, items: tuple[MissionItem, ...]) -> None:
@@ -184,12 +187,15 @@ class Relay(MavlinkRelay):
         self.guided: list[float] = []  # monotonic time of each DO_SET_MODE GUIDED
         self.last_mode_cmd: tuple[int, float] | None = None  # (mode, t) the companion set
         self.vehicle_mode: int | None = None
+        self.yaw_rate: float | None = None  # rad/s, the vehicle's ATTITUDE.yawspeed
         super().__init__(listen_port, companion_port)
 
     def on_message(self, downlink: bool, m: mav.MAVLink_message, t: float) -> None:
         kind = m.get_type()
         if downlink and kind == "HEARTBEAT" and m.get_srcComponent() == 1:
             self.vehicle_mode = m.custom_mode
+        elif downlink and kind == "ATTITUDE":
+            self.yaw_rate = m.yawspeed
         elif (not downlink and kind == "COMMAND_LONG"
               and m.command == mav.MAV_CMD_DO_SET_MODE):
             self.last_mode_cmd = (int(m.param2), t)
@@ -197,10 +203,12 @@ class Relay(MavlinkRelay):
                 self.guided.append(t)
 
     def idle(self, now: float) -> bool:
-        """In AUTO, and the companion's last mode command (if any) was AUTO >= 1 s ago."""
+        """In AUTO, flying straight, and the companion's last mode command (if any) was
+        AUTO >= 1 s ago."""
         last = self.last_mode_cmd
-        return self.vehicle_mode == AUTO and (last is None or (last[0] == AUTO
-                                                                and now - last[1] >= 1.0))
+        straight = self.yaw_rate is None or abs(self.yaw_rate) < STRAIGHT_YAW_RATE
+        return self.vehicle_mode == AUTO and straight and (
+            last is None or (last[0] == AUTO and now - last[1] >= 1.0))
 
 
 # ---------------------------------------------------------------------------- processes
