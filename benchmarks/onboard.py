@@ -25,8 +25,9 @@ Figures, over ``--seconds`` (60) after the companion has the mission:
   SOF/target/EOF frames), both counted from the start until the emulators fall silent at
   the end and read off the next health line; 1.0 when nothing was lost.
 - ``latency_ms_p50/p99``: obstacle onset to command. Every ``--cycle-s`` (once the vehicle
-  is back in AUTO), both lasers switch from "no return" to an obstacle 40 m ahead,
-  closing at 15 m/s, for 1 s. The onset is the wall time the first such LWNX frame is
+  is back in AUTO and flying straight, at a random phase of the guidance period), both
+  lasers switch from "no return" to an obstacle 40 m ahead, closing at 15 m/s, for 1 s.
+  The onset is the wall time the first such LWNX frame is
   written to its pty; the command is the companion's first DO_SET_MODE GUIDED after it,
   stamped when the relay receives it. The benchmark's config confirms a track on its
   first look (``fusion.confirm_m = confirm_n = 1``), so that first frame is the frame
@@ -276,10 +277,11 @@ def _frames(health: dict[str, Any]) -> tuple[int, dict[str, int]]:
 
 
 def measure(seconds: float, rate_hz: float, cycle_s: float, out: Path,
-            profile: bool = False) -> dict[str, Any]:
+            profile: bool = False, seed: int = 0) -> dict[str, Any]:
     from benchmarks.soak import circuit_mission  # the soak's circuit, for ever
 
     obstacle = Obstacle()
+    rng = np.random.default_rng(seed)
     out.mkdir(parents=True, exist_ok=True)
     tmp = out  # the logs, the config and the pty links stay there to read
     lasers, radar = Lasers(tmp, obstacle), Radar(90.0)
@@ -312,7 +314,9 @@ def measure(seconds: float, rate_hz: float, cycle_s: float, out: Path,
                 now = time.monotonic()
                 quiet = relay.idle(now) and now > obstacle.start + OBSTACLE_S + 0.5
                 if now >= next_onset and quiet:
-                    obstacle.start = now + 0.01
+                    # at a random phase of the guidance period: this loop's 20 ms polls
+                    # and the companion's ticks would otherwise lock it to one phase
+                    obstacle.start = now + 0.01 + rng.uniform(0.0, 1.0 / rate_hz)
                     next_onset = now + cycle_s
                 time.sleep(0.02)
             cpu1, wall1, t1 = cpu_s(comp.pid), time.monotonic(), time.time()
