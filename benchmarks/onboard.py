@@ -27,14 +27,14 @@ Figures, over ``--seconds`` (60) after the companion has the mission:
 - ``latency_ms_p50/p99``: obstacle onset to command. Every ``--cycle-s`` (once the vehicle
   is back in AUTO and flying straight, at a random phase of the guidance period), both
   lasers switch from "no return" to an obstacle 40 m ahead, closing at 15 m/s, for 1 s.
-  The onset is the wall time the first such LWNX frame is
-  written to its pty; the command is the companion's first DO_SET_MODE GUIDED after it,
-  stamped when the relay receives it. The benchmark's config confirms a track on its
-  first look (``fusion.confirm_m = confirm_n = 1``), so that first frame is the frame
-  that changes the command: the figure is the time from a frame's arrival to the command
-  it changes (decode, the wait for the next guidance tick, the step, the UDP hop), which
-  is at most one guidance period + the step. With the default 2-of-3 confirmation add
-  one guidance period (the second look), by design.
+  The onset is the wall time the first such LWNX frame is written to its pty; the command
+  is the companion's first DO_SET_MODE GUIDED after it, stamped when the relay receives
+  it. The benchmark's config confirms a track on its first look (``fusion.confirm_m =
+  confirm_n = 1``), so that first frame is the frame that changes the command: the
+  figure is the time from a frame's arrival to the command it changes (decode, the wait
+  for the next guidance tick, the step, the UDP hop), which is at most one guidance
+  period + the tick's offset after the serial read instant (2 ms) + the step. With the
+  default 2-of-3 confirmation add one guidance period (the second look), by design.
 - ``loop_jitter_ms_p99``: the worst, over the health windows, of the tick period's p99
   minus the nominal period (the health line's ``loop.period_ms_p99``);
   ``step_ms_p50/p99``: the median of the windows' ``loop.step_ms_p50`` and the worst
