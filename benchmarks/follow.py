@@ -31,7 +31,8 @@ from typing import Any
 
 import yaml
 
-from benchmarks.onboard import BIN, REPO, _free_udp_port, _process, _wait, cpu_s, health_lines
+from benchmarks.onboard import cpu_s
+from sitl.processes import BIN, REPO, child_process, free_udp_port, health_lines, wait_until
 
 HEAVY = {
     "airframe": {"speed_mps": 15, "max_yaw_rate_dps": 20, "max_roll_deg": 45},
@@ -50,22 +51,22 @@ HEAVY = {
 
 
 def measure(seconds: float, layout: Path, tmp: Path) -> dict[str, Any]:
-    companion_port, gcs_port = _free_udp_port(), _free_udp_port()
+    companion_port, gcs_port = free_udp_port(), free_udp_port()
     comp_cfg, truth = tmp / "companion.yaml", tmp / "follow.jsonl"
     logs = {n: tmp / f"{n}.log" for n in ("follow", "companion", "sitl")}
-    with _process([str(BIN / "sitl"), "sensors", "--follow", f"udpin:127.0.0.1:{gcs_port}",
+    with child_process([str(BIN / "sitl"), "sensors", "--follow", f"udpin:127.0.0.1:{gcs_port}",
                    "--layout", str(layout), "--world", str(REPO / "examples/follow/world.yaml"),
                    "--device-dir", str(tmp / "dev"), "--write-config", str(comp_cfg),
                    "--companion-endpoint", f"udpin:127.0.0.1:{companion_port}",
                    "--truth-log", str(truth), "--wait-s", "120", "--json"],
                   logs["follow"]) as follower:
         procs = {"follower": (follower, logs["follow"])}
-        _wait(comp_cfg.exists, 90.0, procs, "the follower's config")
-        with _process([str(BIN / "companion"), "run", "--config", str(comp_cfg)],
+        wait_until(comp_cfg.exists, 90.0, procs, "the follower's config")
+        with child_process([str(BIN / "companion"), "run", "--config", str(comp_cfg)],
                       logs["companion"]) as comp:
             procs["companion"] = (comp, logs["companion"])
-            _wait(lambda: health_lines(logs["companion"]), 90.0, procs, "the companion")
-            with _process([str(BIN / "sitl"), "autopilot", "--mission",
+            wait_until(lambda: health_lines(logs["companion"]), 90.0, procs, "the companion")
+            with child_process([str(BIN / "sitl"), "autopilot", "--mission",
                            str(REPO / "examples/tier3/north.waypoints"),
                            "--gcs", f"udp:127.0.0.1:{gcs_port}",
                            "--companion", f"udp:127.0.0.1:{companion_port}",
@@ -73,7 +74,7 @@ def measure(seconds: float, layout: Path, tmp: Path) -> dict[str, Any]:
                 procs["sitl"] = (sitl, logs["sitl"])
                 cpu0, wall0 = cpu_s(follower.pid), time.monotonic()
                 end = wall0 + seconds
-                _wait(lambda: time.monotonic() > end, seconds + 5.0, procs, "the flight")
+                wait_until(lambda: time.monotonic() > end, seconds + 5.0, procs, "the flight")
                 cpu_pct_proc = 100.0 * (cpu_s(follower.pid) - cpu0) / (time.monotonic() - wall0)
                 # the follower first: once the vehicle is gone its frozen pose would count
                 follower.send_signal(signal.SIGTERM)

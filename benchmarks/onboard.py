@@ -17,21 +17,24 @@ Four parts on the wall clock, as on the bench:
 Figures, over ``--seconds`` (60) after the companion has the mission:
 
 - ``cpu_pct``: the companion's CPU time (``/proc/PID/stat`` utime + stime, all its threads)
-  over the wall time, % of one core; ``rss_mb``: its VmRSS at the end.
+  over the wall time, % of one core; ``cpu_pct_main_thread`` the part of its main thread
+  (the event loop: the LW20 drivers, the inbox, the step, MAVLink; the rest is the CAN
+  driver's worker thread); ``rss_mb``: its VmRSS at the end.
 - ``frames_processed_share``: the frames its drivers decoded (the health line's
   ``drivers.*.frames``) over the frames the emulators sent (LW20 distance packets, T-79
   SOF/target/EOF frames), both counted from the start until the emulators fall silent at
   the end and read off the next health line; 1.0 when nothing was lost.
 - ``latency_ms_p50/p99``: obstacle onset to command. Every ``--cycle-s`` (once the vehicle
-  is back in AUTO), both lasers switch from "no return" to an obstacle 40 m ahead,
-  closing at 15 m/s, for 1 s. The onset is the wall time the first such LWNX frame is
-  written to its pty; the command is the companion's first DO_SET_MODE GUIDED after it,
-  stamped when the relay receives it. The benchmark's config confirms a track on its
-  first look (``fusion.confirm_m = confirm_n = 1``), so that first frame is the frame
-  that changes the command: the figure is the time from a frame's arrival to the command
-  it changes (decode, the wait for the next guidance tick, the step, the UDP hop), which
-  is at most one guidance period + the step. With the default 2-of-3 confirmation add
-  one guidance period (the second look), by design.
+  is back in AUTO and flying straight, at a random phase of the guidance period), both
+  lasers switch from "no return" to an obstacle 40 m ahead, closing at 15 m/s, for 1 s.
+  The onset is the wall time the first such LWNX frame is written to its pty; the command
+  is the companion's first DO_SET_MODE GUIDED after it, stamped when the relay receives
+  it. The benchmark's config confirms a track on its first look (``fusion.confirm_m =
+  confirm_n = 1``), so that first frame is the frame that changes the command: the
+  figure is the time from a frame's arrival to the command it changes (decode, the wait
+  for the next guidance tick, the step, the UDP hop), which is at most one guidance
+  period + the tick's offset after the serial read instant (2 ms) + the step. With the
+  default 2-of-3 confirmation add one guidance period (the second look), by design.
 - ``loop_jitter_ms_p99``: the worst, over the health windows, of the tick period's p99
   minus the nominal period (the health line's ``loop.period_ms_p99``);
   ``step_ms_p50/p99``: the median of the windows' ``loop.step_ms_p50`` and the worst
@@ -44,20 +47,13 @@ machine is shared: the figures include whatever else runs (``load`` in the outpu
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
 import math
 import os
-import select
-import signal
-import socket
-import subprocess
 import sys
 import threading
 import time
-from collections.abc import Iterator
 from dataclasses import dataclass, field
-from datetime import datetime
 from pathlib import Path
 from typing import Any
 
@@ -70,20 +66,17 @@ from sitl.devices.lw20_emulator import LW20Device, LW20PtyEmulator
 from sitl.devices.slcan_pty import SlcanPtyEndpoint
 from sitl.devices.t79_emulator import T79Emulator, TrueTarget
 from sitl.mavsim.missions import MissionItem
+from sitl.mavsim.relay import MavlinkRelay
+from sitl.processes import BIN, child_process, free_udp_port, health_lines, wait_until
 
-REPO = Path(__file__).resolve().parents[1]
-BIN = Path(sys.executable).parent  # the console scripts, as a user runs them
 GUIDED, AUTO = mav.PLANE_MODE_GUIDED, mav.PLANE_MODE_AUTO
 OBSTACLE_M, CLOSING_MPS, OBSTACLE_S = 40.0, 15.0, 1.0
 RADAR_TARGETS = (TrueTarget(100.0, 0.1, 0.0), TrueTarget(110.0, -0.2, 0.0))
 START_TIMEOUT_S = 90.0  # a loaded 2-core machine imports numpy/pymavlink/JSBSim slowly
 COMMAND_TIMEOUT_S = 1.0  # an onset without a GUIDED command this soon is "missed"
-
-
-def _free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+# onsets only on a straight leg: in a turn the beams sweep and the first return need not
+# be a threat on the current course, so it need not be the frame that changes the command
+STRAIGHT_YAW_RATE = math.radians(2.0)
 
 
 def write_wpl(path: Path, items: tuple[MissionItem, ...]) -> None:
@@ -188,100 +181,54 @@ class Radar:
 
 # ---------------------------------------------------------------------------- the link
 
-class Relay:
-    """UDP relay vehicle <-> companion: forwards both ways, stamps what the companion sends."""
+class Relay(MavlinkRelay):
+    """The relay (sitl/mavsim/relay.py), keeping the time of each mode command."""
 
     def __init__(self, listen_port: int, companion_port: int) -> None:
-        self._vehicle_side = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self._vehicle_side.bind(("127.0.0.1", listen_port))
-        self._companion_side = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self._companion_side.bind(("127.0.0.1", 0))
-        self._companion = ("127.0.0.1", companion_port)
-        self._vehicle: tuple[str, int] | None = None
-        self._up, self._down = mav.MAVLink(None), mav.MAVLink(None)
-        self._up.robust_parsing = self._down.robust_parsing = True
         self.guided: list[float] = []  # monotonic time of each DO_SET_MODE GUIDED
         self.last_mode_cmd: tuple[int, float] | None = None  # (mode, t) the companion set
         self.vehicle_mode: int | None = None
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True)
-        self._thread.start()
+        self.yaw_rate: float | None = None  # rad/s, the vehicle's ATTITUDE.yawspeed
+        super().__init__(listen_port, companion_port)
 
-    def _run(self) -> None:
-        socks = [self._vehicle_side, self._companion_side]
-        while not self._stop.is_set():
-            ready, _, _ = select.select(socks, [], [], 0.1)
-            for s in ready:
-                data, addr = s.recvfrom(65536)
-                t = time.monotonic()
-                with contextlib.suppress(OSError):
-                    if s is self._vehicle_side:
-                        self._vehicle = addr
-                        self._companion_side.sendto(data, self._companion)
-                    elif self._vehicle is not None:
-                        self._vehicle_side.sendto(data, self._vehicle)
-                self._parse(s is self._vehicle_side, data, t)
-
-    def _parse(self, downlink: bool, data: bytes, t: float) -> None:
-        for m in (self._down if downlink else self._up).parse_buffer(data) or []:
-            kind = m.get_type()
-            if downlink and kind == "HEARTBEAT" and m.get_srcComponent() == 1:
-                self.vehicle_mode = m.custom_mode
-            elif (not downlink and kind == "COMMAND_LONG"
-                  and m.command == mav.MAV_CMD_DO_SET_MODE):
-                self.last_mode_cmd = (int(m.param2), t)
-                if int(m.param2) == GUIDED:
-                    self.guided.append(t)
+    def on_message(self, downlink: bool, m: mav.MAVLink_message, t: float) -> None:
+        kind = m.get_type()
+        if downlink and kind == "HEARTBEAT" and m.get_srcComponent() == 1:
+            self.vehicle_mode = m.custom_mode
+        elif downlink and kind == "ATTITUDE":
+            self.yaw_rate = m.yawspeed
+        elif (not downlink and kind == "COMMAND_LONG"
+              and m.command == mav.MAV_CMD_DO_SET_MODE):
+            self.last_mode_cmd = (int(m.param2), t)
+            if int(m.param2) == GUIDED:
+                self.guided.append(t)
 
     def idle(self, now: float) -> bool:
-        """In AUTO, and the companion's last mode command (if any) was AUTO >= 1 s ago."""
+        """In AUTO, flying straight, and the companion's last mode command (if any) was
+        AUTO >= 1 s ago."""
         last = self.last_mode_cmd
-        return self.vehicle_mode == AUTO and (last is None or (last[0] == AUTO
-                                                                and now - last[1] >= 1.0))
-
-    def close(self) -> None:
-        self._stop.set()
-        self._thread.join(5.0)
-        self._vehicle_side.close()
-        self._companion_side.close()
+        straight = self.yaw_rate is None or abs(self.yaw_rate) < STRAIGHT_YAW_RATE
+        return self.vehicle_mode == AUTO and straight and (
+            last is None or (last[0] == AUTO and now - last[1] >= 1.0))
 
 
 # ---------------------------------------------------------------------------- processes
 
-@contextlib.contextmanager
-def _process(args: list[str], log: Path) -> Iterator[subprocess.Popen]:
-    """A child process logging to ``log``; SIGTERM on the way out, SIGKILL if it hangs."""
-    with log.open("w") as out:
-        proc = subprocess.Popen(args, cwd=REPO, stdout=out, stderr=subprocess.STDOUT,
-                                stdin=subprocess.DEVNULL, start_new_session=True)
-    try:
-        yield proc
-    finally:
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGTERM)
-            try:
-                proc.wait(15.0)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait(5.0)
-
-
-def health_lines(log: Path) -> list[tuple[float, dict[str, Any]]]:
-    """(wall time, health dict) of every complete health line the companion logged."""
-    out = []
-    for line in log.read_text().split("\n")[:-1]:
-        stamp, sep, body = line.partition(" INFO health ")
-        if sep:
-            t = datetime.strptime(stamp, "%Y-%m-%d %H:%M:%S,%f").timestamp()
-            out.append((t, json.loads(body)))
-    return out
+def _stat_cpu_s(path: str) -> float:
+    with open(path, encoding="ascii") as f:
+        fields = f.read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def cpu_s(pid: int) -> float:
     """User + system CPU seconds of ``pid`` (all threads), from ``/proc/PID/stat``."""
-    with open(f"/proc/{pid}/stat", encoding="ascii") as f:
-        fields = f.read().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    return _stat_cpu_s(f"/proc/{pid}/stat")
+
+
+def main_thread_cpu_s(pid: int) -> float:
+    """CPU seconds of ``pid``'s main thread (the asyncio loop), ``/proc/PID/task/PID/stat``;
+    the rest of ``cpu_s`` is its other threads (the CAN driver's worker)."""
+    return _stat_cpu_s(f"/proc/{pid}/task/{pid}/stat")
 
 
 def rss_mb(pid: int) -> float:
@@ -290,19 +237,6 @@ def rss_mb(pid: int) -> float:
             if line.startswith("VmRSS:"):
                 return int(line.split()[1]) / 1024.0
     return math.nan
-
-
-def _wait(cond: Any, timeout_s: float, procs: dict[str, tuple[subprocess.Popen, Path]],
-          what: str) -> None:
-    end = time.monotonic() + timeout_s
-    while not cond():
-        for name, (proc, log) in procs.items():
-            if proc.poll() is not None:
-                raise RuntimeError(f"{name} exited ({proc.returncode}) waiting for {what}: "
-                                   + log.read_text()[-2000:])
-        if time.monotonic() > end:
-            raise RuntimeError(f"timed out waiting for {what}")
-        time.sleep(0.1)
 
 
 def _config(tmp: Path, lasers: Lasers, radar: Radar, port: int, rate_hz: float) -> Path:
@@ -343,10 +277,11 @@ def _frames(health: dict[str, Any]) -> tuple[int, dict[str, int]]:
 
 
 def measure(seconds: float, rate_hz: float, cycle_s: float, out: Path,
-            profile: bool = False) -> dict[str, Any]:
+            profile: bool = False, seed: int = 0) -> dict[str, Any]:
     from benchmarks.soak import circuit_mission  # the soak's circuit, for ever
 
     obstacle = Obstacle()
+    rng = np.random.default_rng(seed)
     out.mkdir(parents=True, exist_ok=True)
     tmp = out  # the logs, the config and the pty links stay there to read
     lasers, radar = Lasers(tmp, obstacle), Radar(90.0)
@@ -354,41 +289,45 @@ def measure(seconds: float, rate_hz: float, cycle_s: float, out: Path,
     radar.start()
     mission = tmp / "circuit.waypoints"
     write_wpl(mission, circuit_mission())
-    cport, tport, gport = _free_udp_port(), _free_udp_port(), _free_udp_port()
+    cport, tport, gport = free_udp_port(), free_udp_port(), free_udp_port()
     cfg = _config(tmp, lasers, radar, cport, rate_hz)
     comp_log, sitl_log = tmp / "companion.log", tmp / "sitl.log"
     relay = Relay(tport, cport)
     try:
         prof = ([sys.executable, "-m", "cProfile", "-o", str(tmp / "companion.prof")]
                 if profile else [])
-        with _process([*prof, str(BIN / "companion"), "run", "--config", str(cfg)],
+        with child_process([*prof, str(BIN / "companion"), "run", "--config", str(cfg)],
                       comp_log) as comp, \
-             _process([str(BIN / "sitl"), "autopilot", "--mission", str(mission),
+             child_process([str(BIN / "sitl"), "autopilot", "--mission", str(mission),
                        "--companion", f"udp:127.0.0.1:{tport}",
                        "--gcs", f"udp:127.0.0.1:{gport}",
                        "--truth-log", str(tmp / "truth.jsonl")], sitl_log) as sitl:
             procs = {"companion": (comp, comp_log), "sitl": (sitl, sitl_log)}
-            _wait(lambda: any(h["mission"]["downloads"] >= 1 and h["phase"] != "failsafe"
+            wait_until(lambda: any(h["mission"]["downloads"] >= 1 and h["phase"] != "failsafe"
                               for _, h in health_lines(comp_log)),
                   START_TIMEOUT_S, procs, "the companion to have the mission")
             cpu0, wall0, t0 = cpu_s(comp.pid), time.monotonic(), time.time()
+            main0 = main_thread_cpu_s(comp.pid)
             end = wall0 + seconds
             next_onset = wall0 + 1.0
             while time.monotonic() < end:
                 now = time.monotonic()
                 quiet = relay.idle(now) and now > obstacle.start + OBSTACLE_S + 0.5
                 if now >= next_onset and quiet:
-                    obstacle.start = now + 0.01
+                    # at a random phase of the guidance period: this loop's 20 ms polls
+                    # and the companion's ticks would otherwise lock it to one phase
+                    obstacle.start = now + 0.01 + rng.uniform(0.0, 1.0 / rate_hz)
                     next_onset = now + cycle_s
                 time.sleep(0.02)
             cpu1, wall1, t1 = cpu_s(comp.pid), time.monotonic(), time.time()
+            main1 = main_thread_cpu_s(comp.pid)
             rss = rss_mb(comp.pid)
             time.sleep(0.5)
             lasers.silent = radar.silent = True
             time.sleep(0.3)  # what was written is read
             sent = lasers.sent + radar.sent
             silent_at = time.time()
-            _wait(lambda: any(t > silent_at for t, _ in health_lines(comp_log)),
+            wait_until(lambda: any(t > silent_at for t, _ in health_lines(comp_log)),
                   HEALTH_WAIT_S, procs, "a health line after the emulators stopped")
             after = next(h for t, h in health_lines(comp_log) if t > silent_at)
             window = [h for t, h in health_lines(comp_log) if t0 + 1.0 < t <= t1 + 0.5]
@@ -415,6 +354,7 @@ def measure(seconds: float, rate_hz: float, cycle_s: float, out: Path,
         "seconds": round(wall1 - wall0, 1),
         "guidance_rate_hz": rate_hz,
         "cpu_pct": round(100.0 * (cpu1 - cpu0) / (wall1 - wall0), 2),
+        "cpu_pct_main_thread": round(100.0 * (main1 - main0) / (wall1 - wall0), 2),
         "rss_mb": round(rss, 1),
         "frames_sent": sent, "frames_decoded": decoded,
         "frames_processed_share": round(decoded / sent, 5) if sent else None,
@@ -422,6 +362,7 @@ def measure(seconds: float, rate_hz: float, cycle_s: float, out: Path,
         "latency_ms_p50": pct(50), "latency_ms_p99": pct(99),
         "latency_ms_max": round(float(lat.max()), 2) if lat.size else None,
         "onsets": len(obstacle.onsets), "missed": missed,
+        "latencies_ms": [round(v, 1) for v in latencies],
         "loop_jitter_ms_p99": round(max(lp["period_ms_p99"] - period_ms for lp in loops), 3)
         if loops else None,
         "step_ms_p50": float(np.median([lp["step_ms_p50"] for lp in loops])) if loops else None,

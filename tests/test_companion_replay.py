@@ -20,18 +20,20 @@ from companion.cli import main
 from companion.logs.recorder import CAPTURES, META, TLOG, run_directory
 from companion.logs.tables import read_table
 from companion.replay import compare_decisions, find_run, load_recording, replay
+from sitl.processes import (
+    BIN,
+    REPO,
+    child_process,
+    free_udp_port,
+    stop_process,
+    wait_until,
+)
 from tests.test_companion_logs import record_flight
 from tests.test_companion_tier3 import (
-    BIN,
     FLIGHT_TIMEOUT_S,
-    REPO,
     START_TIMEOUT_S,
     _config,
-    _free_udp_port,
-    _process,
-    _wait,
     autopilot_command,
-    stop,
 )
 
 PAST_OBSTACLE_NORTH_M = 560.0  # well past the obstacle (300 m) and the hand-back
@@ -44,21 +46,22 @@ def _last_north(truth: Path) -> float:
 
 @pytest.mark.slow
 def test_a_recorded_tier3_flight_replays_to_the_same_decisions_and_tracks(tmp_path):
-    companion_port, gcs_port = _free_udp_port(), _free_udp_port()
+    companion_port, gcs_port = free_udp_port(), free_udp_port()
     pty = tmp_path / "ttyLW20"
     cfg_path, cfg = _config(tmp_path, companion_port, pty)
     truth, logs = tmp_path / "truth.jsonl", tmp_path / "logs"
     comp_log, sitl_log = tmp_path / "companion.log", tmp_path / "sitl.log"
-    with _process([str(BIN / "companion"), "run", "--config", str(cfg_path),
+    with child_process([str(BIN / "companion"), "run", "--config", str(cfg_path),
                    "--log-dir", str(logs), "--capture"], comp_log) as comp:
         procs = {"companion": (comp, comp_log)}
-        _wait(lambda: "health" in comp_log.read_text(), START_TIMEOUT_S, procs, "the companion")
-        with _process(autopilot_command(companion_port, gcs_port, truth, pty, cfg_path),
+        wait_until(lambda: "health" in comp_log.read_text(), START_TIMEOUT_S, procs,
+                   "the companion")
+        with child_process(autopilot_command(companion_port, gcs_port, truth, pty, cfg_path),
                       sitl_log) as sitl:
             procs["sitl"] = (sitl, sitl_log)
-            _wait(lambda: _last_north(truth) > PAST_OBSTACLE_NORTH_M,
+            wait_until(lambda: _last_north(truth) > PAST_OBSTACLE_NORTH_M,
                   START_TIMEOUT_S + FLIGHT_TIMEOUT_S, procs, "the flight past the obstacle")
-            assert stop(comp) == 0, comp_log.read_text()[-3000:]
+            assert stop_process(comp) == 0, comp_log.read_text()[-3000:]
 
     run = find_run(logs)
     recorded = read_table(run / "decisions.csv")

@@ -37,18 +37,16 @@ from sitl.follow.world import WorldFileError, parse_world
 from sitl.mavsim.lw20_truth import LaserTruth
 from sitl.mavsim.sensor_truth import Pose
 from sitl.mavsim.truth import obstacles_of
-from tests.test_companion_tier3 import (
+from sitl.processes import (
     BIN,
-    EXAMPLES,
     REPO,
-    MavlinkTap,
-    _collapse,
-    _free_udp_port,
-    _health_lines,
-    _process,
-    _wait,
-    stop,
+    child_process,
+    free_udp_port,
+    health_lines,
+    stop_process,
+    wait_until,
 )
+from tests.test_companion_tier3 import EXAMPLES, MavlinkTap, _collapse
 
 HOME = (38.7369, -9.1395)
 FRAME = LocalFrame(*HOME)
@@ -312,14 +310,14 @@ def test_follow_serves_the_laser_from_sitl_autopilot_telemetry_and_the_companion
     """``sitl autopilot`` (no sensors of its own), ``sitl sensors --follow`` on its GCS
     port serving the tier-3 laser, ``companion run`` on the follower's config: the
     encounter of tier 3, engaged and handed back, with the two truths agreeing."""
-    companion_port, tap_port, gcs_port = _free_udp_port(), _free_udp_port(), _free_udp_port()
+    companion_port, tap_port, gcs_port = free_udp_port(), free_udp_port(), free_udp_port()
     layout_path = EXAMPLES / "companion_lw20.yaml"  # as shipped: the follower rewrites it
     comp_cfg = tmp_path / "companion.yaml"
     follow_truth, sitl_truth = tmp_path / "follow.jsonl", tmp_path / "sitl.jsonl"
     logs = {n: tmp_path / f"{n}.log" for n in ("follow", "companion", "sitl")}
     tap = MavlinkTap(tap_port, companion_port)
     try:
-        with _process([str(BIN / "sitl"), "sensors", "--follow",
+        with child_process([str(BIN / "sitl"), "sensors", "--follow",
                        f"udpin:127.0.0.1:{gcs_port}", "--layout", str(layout_path),
                        "--world", str(REPO / "examples" / "follow" / "world.yaml"),
                        "--device-dir", str(tmp_path / "dev"), "--write-config", str(comp_cfg),
@@ -327,12 +325,12 @@ def test_follow_serves_the_laser_from_sitl_autopilot_telemetry_and_the_companion
                        "--truth-log", str(follow_truth),
                        "--wait-s", "120", "--json"], logs["follow"]) as follower:
             procs = {"follower": (follower, logs["follow"])}
-            _wait(comp_cfg.exists, 60.0, procs, "the follower's companion config")
-            with _process([str(BIN / "companion"), "run", "--config", str(comp_cfg)],
+            wait_until(comp_cfg.exists, 60.0, procs, "the follower's companion config")
+            with child_process([str(BIN / "companion"), "run", "--config", str(comp_cfg)],
                           logs["companion"]) as comp:
                 procs["companion"] = (comp, logs["companion"])
-                _wait(lambda: _health_lines(logs["companion"]), 60.0, procs, "the companion")
-                with _process([str(BIN / "sitl"), "autopilot",
+                wait_until(lambda: health_lines(logs["companion"]), 60.0, procs, "the companion")
+                with child_process([str(BIN / "sitl"), "autopilot",
                                "--mission", str(EXAMPLES / "north.waypoints"),
                                "--companion", f"udp:127.0.0.1:{tap_port}",
                                "--gcs", f"udp:127.0.0.1:{gcs_port}",
@@ -343,15 +341,16 @@ def test_follow_serves_the_laser_from_sitl_autopilot_telemetry_and_the_companion
                     def handed_back_and_past() -> bool:
                         recs = _read_jsonl(follow_truth) if follow_truth.exists() else []
                         modes = _collapse([r["vehicle"]["mode"] for r in recs])
-                        health = _health_lines(logs["companion"])
+                        health = health_lines(logs["companion"])
                         return modes[-3:] == [AUTO, GUIDED, AUTO] \
                             and recs[-1]["vehicle"]["north_m"] > 340.0 \
                             and health[-1][1]["hand_backs"] >= 1
 
-                    _wait(handed_back_and_past, 120.0, procs, "the hand-back past the obstacle")
-                    assert stop(comp) == 0, logs["companion"].read_text()[-3000:]
+                    wait_until(handed_back_and_past, 120.0, procs,
+                               "the hand-back past the obstacle")
+                    assert stop_process(comp) == 0, logs["companion"].read_text()[-3000:]
                 assert sitl.returncode == 0
-            assert stop(follower) == 0, logs["follow"].read_text()[-3000:]
+            assert stop_process(follower) == 0, logs["follow"].read_text()[-3000:]
     finally:
         tap.close()
     follow_log = logs["follow"].read_text()
@@ -389,7 +388,7 @@ def test_follow_serves_the_laser_from_sitl_autopilot_telemetry_and_the_companion
     assert summary["extrapolated_ms_p50"] < 100.0 and summary["cpu_pct"] is not None
 
     # the companion's own account: one engagement, one hand-back, the driver healthy
-    last = _health_lines(logs["companion"])[-1][1]
+    last = health_lines(logs["companion"])[-1][1]
     assert last["engagements"] == 1 and last["hand_backs"] == 1, last
     driver = last["drivers"]["lw20"]["lw20"]
     assert driver["malformed"] == 0 and driver["reconnects"] == 0, driver
@@ -458,32 +457,32 @@ def test_follow_against_ardupilot_sitl(tmp_path):
     comp_cfg, truth = tmp_path / "companion.yaml", tmp_path / "follow.jsonl"
     logs = {n: tmp_path / f"{n}.log" for n in ("arduplane", "follow", "companion")}
     obstacle_n = 1300.0
-    with _process(cmd, logs["arduplane"], cwd=tmp_path) as ap:  # its eeprom.bin, logs
+    with child_process(cmd, logs["arduplane"], cwd=tmp_path) as ap:  # its eeprom.bin, logs
         procs = {"arduplane": (ap, logs["arduplane"])}
         gcs = _connect(mavutil, "tcp:127.0.0.1:5760", ap)
-        with _process([str(BIN / "sitl"), "sensors", "--follow", "tcp:127.0.0.1:5763",
+        with child_process([str(BIN / "sitl"), "sensors", "--follow", "tcp:127.0.0.1:5763",
                        "--layout", str(layout_path), "--obstacle", f"0,{obstacle_n},10",
                        "--device-dir", str(tmp_path / "dev"), "--write-config", str(comp_cfg),
                        "--companion-endpoint", "tcp:127.0.0.1:5762",
                        "--truth-log", str(truth), "--wait-s", "120", "--json"],
                       logs["follow"]) as follower:
             procs["follower"] = (follower, logs["follow"])
-            _wait(comp_cfg.exists, 60.0, procs, "the follower's companion config")
-            with _process([str(BIN / "companion"), "run", "--config", str(comp_cfg)],
+            wait_until(comp_cfg.exists, 60.0, procs, "the follower's companion config")
+            with child_process([str(BIN / "companion"), "run", "--config", str(comp_cfg)],
                           logs["companion"]) as comp:
                 procs["companion"] = (comp, logs["companion"])
-                _wait(lambda: _health_lines(logs["companion"]), 60.0, procs, "the companion")
+                wait_until(lambda: health_lines(logs["companion"]), 60.0, procs, "the companion")
                 _upload(gcs, [(mav.MAV_CMD_NAV_WAYPOINT, 0, 0, 0, 0),  # home
                               (mav.MAV_CMD_NAV_TAKEOFF, 15, 300, 0, 60),
                               (mav.MAV_CMD_NAV_WAYPOINT, 0, 1000, 0, 100),
                               (mav.MAV_CMD_NAV_WAYPOINT, 0, 1600, 0, 100),
                               (mav.MAV_CMD_NAV_WAYPOINT, 0, 2000, 0, 100)])
                 _arm_auto(gcs)
-                _wait(lambda: truth.exists() and any(
+                wait_until(lambda: truth.exists() and any(
                     r["vehicle"]["north_m"] > obstacle_n + 100 for r in _read_jsonl(truth)),
                     300.0, procs, "the aircraft past the obstacle")
-                assert stop(comp) == 0
-            assert stop(follower) == 0
+                assert stop_process(comp) == 0
+            assert stop_process(follower) == 0
         gcs.close()
     records = [r for r in _read_jsonl(truth) if r["vehicle"]["north_m"] > 900.0]
     assert _collapse([r["vehicle"]["mode_name"] for r in records])[:3] == \
