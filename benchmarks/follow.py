@@ -32,7 +32,15 @@ from typing import Any
 import yaml
 
 from benchmarks.onboard import cpu_s
-from sitl.processes import BIN, REPO, child_process, free_udp_port, health_lines, wait_until
+from sitl.processes import (
+    BIN,
+    REPO,
+    child_process,
+    follower_command,
+    free_udp_port,
+    health_lines,
+    wait_until,
+)
 
 HEAVY = {
     "airframe": {"speed_mps": 15, "max_yaw_rate_dps": 20, "max_roll_deg": 45},
@@ -54,23 +62,19 @@ def measure(seconds: float, layout: Path, tmp: Path) -> dict[str, Any]:
     companion_port, gcs_port = free_udp_port(), free_udp_port()
     comp_cfg, truth = tmp / "companion.yaml", tmp / "follow.jsonl"
     logs = {n: tmp / f"{n}.log" for n in ("follow", "companion", "sitl")}
-    with child_process([str(BIN / "sitl"), "sensors", "--follow", f"udpin:127.0.0.1:{gcs_port}",
-                   "--layout", str(layout), "--world", str(REPO / "examples/follow/world.yaml"),
-                   "--device-dir", str(tmp / "dev"), "--write-config", str(comp_cfg),
-                   "--companion-endpoint", f"udpin:127.0.0.1:{companion_port}",
-                   "--truth-log", str(truth), "--wait-s", "120", "--json"],
-                  logs["follow"]) as follower:
+    with child_process(follower_command(gcs_port, layout, tmp / "dev", comp_cfg, companion_port,
+                                        truth), logs["follow"]) as follower:
         procs = {"follower": (follower, logs["follow"])}
         wait_until(comp_cfg.exists, 90.0, procs, "the follower's config")
         with child_process([str(BIN / "companion"), "run", "--config", str(comp_cfg)],
-                      logs["companion"]) as comp:
+                           logs["companion"]) as comp:
             procs["companion"] = (comp, logs["companion"])
             wait_until(lambda: health_lines(logs["companion"]), 90.0, procs, "the companion")
             with child_process([str(BIN / "sitl"), "autopilot", "--mission",
-                           str(REPO / "examples/tier3/north.waypoints"),
-                           "--gcs", f"udp:127.0.0.1:{gcs_port}",
-                           "--companion", f"udp:127.0.0.1:{companion_port}",
-                           "--truth-log", str(tmp / "sitl.jsonl")], logs["sitl"]) as sitl:
+                                str(REPO / "examples/tier3/north.waypoints"),
+                                "--gcs", f"udp:127.0.0.1:{gcs_port}",
+                                "--companion", f"udp:127.0.0.1:{companion_port}",
+                                "--truth-log", str(tmp / "sitl.jsonl")], logs["sitl"]) as sitl:
                 procs["sitl"] = (sitl, logs["sitl"])
                 cpu0, wall0 = cpu_s(follower.pid), time.monotonic()
                 end = wall0 + seconds

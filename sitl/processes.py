@@ -51,6 +51,19 @@ def child_process(args: list[str], log: Path, cwd: Path = REPO
         stop_process(proc)
 
 
+def follower_command(gcs_port: int, layout: Path, device_dir: Path, companion_config: Path,
+                     companion_port: int, truth: Path,
+                     world: Path = REPO / "examples" / "follow" / "world.yaml") -> list[str]:
+    """``sitl sensors --follow`` on a vehicle's GCS port (udpin ``gcs_port``): the layout's
+    sensors served under ``device_dir``, the companion's config written for
+    ``companion_port``, its truth log, one JSON summary on exit."""
+    return [str(BIN / "sitl"), "sensors", "--follow", f"udpin:127.0.0.1:{gcs_port}",
+            "--layout", str(layout), "--world", str(world), "--device-dir", str(device_dir),
+            "--write-config", str(companion_config),
+            "--companion-endpoint", f"udpin:127.0.0.1:{companion_port}",
+            "--truth-log", str(truth), "--wait-s", "120", "--json"]
+
+
 def stop_process(proc: subprocess.Popen) -> int:
     """SIGTERM (if still running), 15 s to exit, then SIGKILL; its return code."""
     if proc.poll() is None:

@@ -39,8 +39,8 @@ from sitl.mavsim.sensor_truth import Pose
 from sitl.mavsim.truth import obstacles_of
 from sitl.processes import (
     BIN,
-    REPO,
     child_process,
+    follower_command,
     free_udp_port,
     health_lines,
     stop_process,
@@ -317,25 +317,21 @@ def test_follow_serves_the_laser_from_sitl_autopilot_telemetry_and_the_companion
     logs = {n: tmp_path / f"{n}.log" for n in ("follow", "companion", "sitl")}
     tap = MavlinkTap(tap_port, companion_port)
     try:
-        with child_process([str(BIN / "sitl"), "sensors", "--follow",
-                       f"udpin:127.0.0.1:{gcs_port}", "--layout", str(layout_path),
-                       "--world", str(REPO / "examples" / "follow" / "world.yaml"),
-                       "--device-dir", str(tmp_path / "dev"), "--write-config", str(comp_cfg),
-                       "--companion-endpoint", f"udpin:127.0.0.1:{companion_port}",
-                       "--truth-log", str(follow_truth),
-                       "--wait-s", "120", "--json"], logs["follow"]) as follower:
+        with child_process(follower_command(gcs_port, layout_path, tmp_path / "dev", comp_cfg,
+                                            companion_port, follow_truth),
+                           logs["follow"]) as follower:
             procs = {"follower": (follower, logs["follow"])}
             wait_until(comp_cfg.exists, 60.0, procs, "the follower's companion config")
             with child_process([str(BIN / "companion"), "run", "--config", str(comp_cfg)],
-                          logs["companion"]) as comp:
+                               logs["companion"]) as comp:
                 procs["companion"] = (comp, logs["companion"])
                 wait_until(lambda: health_lines(logs["companion"]), 60.0, procs, "the companion")
                 with child_process([str(BIN / "sitl"), "autopilot",
-                               "--mission", str(EXAMPLES / "north.waypoints"),
-                               "--companion", f"udp:127.0.0.1:{tap_port}",
-                               "--gcs", f"udp:127.0.0.1:{gcs_port}",
-                               "--obstacle", "300,0,10",  # N,E,R: its own truth's clearance
-                               "--truth-log", str(sitl_truth)], logs["sitl"]) as sitl:
+                                    "--mission", str(EXAMPLES / "north.waypoints"),
+                                    "--companion", f"udp:127.0.0.1:{tap_port}",
+                                    "--gcs", f"udp:127.0.0.1:{gcs_port}",
+                                    "--obstacle", "300,0,10",  # N,E,R: its own truth's
+                                    "--truth-log", str(sitl_truth)], logs["sitl"]) as sitl:
                     procs["sitl"] = (sitl, logs["sitl"])
 
                     def handed_back_and_past() -> bool:
@@ -469,7 +465,7 @@ def test_follow_against_ardupilot_sitl(tmp_path):
             procs["follower"] = (follower, logs["follow"])
             wait_until(comp_cfg.exists, 60.0, procs, "the follower's companion config")
             with child_process([str(BIN / "companion"), "run", "--config", str(comp_cfg)],
-                          logs["companion"]) as comp:
+                               logs["companion"]) as comp:
                 procs["companion"] = (comp, logs["companion"])
                 wait_until(lambda: health_lines(logs["companion"]), 60.0, procs, "the companion")
                 _upload(gcs, [(mav.MAV_CMD_NAV_WAYPOINT, 0, 0, 0, 0),  # home
