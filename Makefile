@@ -22,7 +22,7 @@ test: $(STAMP)
 
 ## The slow tier: JSBSim flights, real MAVLink clients, end-to-end device links
 test-slow: $(STAMP)
-	$(PY) -m pytest -q -m slow
+	$(PY) -m pytest -q -m slow -n 2
 
 test-all: test test-slow
 
