@@ -30,12 +30,13 @@ from pathlib import Path
 from typing import Any
 
 import yaml
+from report import emit
 
-from benchmarks.onboard import cpu_s
 from sitl.processes import (
     BIN,
     REPO,
     child_process,
+    cpu_s,
     follower_command,
     free_udp_port,
     health_lines,
@@ -110,11 +111,7 @@ def main(argv: list[str] | None = None) -> int:
             layout = tmp / "layout.yaml"
             layout.write_text(yaml.safe_dump(HEAVY))
         out = measure(args.seconds, layout, tmp)
-    if args.json:
-        print(json.dumps(out))
-    else:
-        for k, v in out.items():
-            print(f"{k}: {v}")
+    emit(out, args.json)
     return 0
 
 

@@ -67,7 +67,16 @@ from sitl.devices.slcan_pty import SlcanPtyEndpoint
 from sitl.devices.t79_emulator import T79Emulator, TrueTarget
 from sitl.mavsim.missions import MissionItem
 from sitl.mavsim.relay import MavlinkRelay
-from sitl.processes import BIN, child_process, free_udp_port, health_lines, wait_until
+from sitl.processes import (
+    BIN,
+    child_process,
+    cpu_s,
+    free_udp_port,
+    health_lines,
+    main_thread_cpu_s,
+    rss_mb,
+    wait_until,
+)
 
 GUIDED, AUTO = mav.PLANE_MODE_GUIDED, mav.PLANE_MODE_AUTO
 OBSTACLE_M, CLOSING_MPS, OBSTACLE_S = 40.0, 15.0, 1.0
@@ -213,30 +222,6 @@ class Relay(MavlinkRelay):
 
 
 # ---------------------------------------------------------------------------- processes
-
-def _stat_cpu_s(path: str) -> float:
-    with open(path, encoding="ascii") as f:
-        fields = f.read().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
-
-
-def cpu_s(pid: int) -> float:
-    """User + system CPU seconds of ``pid`` (all threads), from ``/proc/PID/stat``."""
-    return _stat_cpu_s(f"/proc/{pid}/stat")
-
-
-def main_thread_cpu_s(pid: int) -> float:
-    """CPU seconds of ``pid``'s main thread (the asyncio loop), ``/proc/PID/task/PID/stat``;
-    the rest of ``cpu_s`` is its other threads (the CAN driver's worker)."""
-    return _stat_cpu_s(f"/proc/{pid}/task/{pid}/stat")
-
-
-def rss_mb(pid: int) -> float:
-    with open(f"/proc/{pid}/status", encoding="ascii") as f:
-        for line in f:
-            if line.startswith("VmRSS:"):
-                return int(line.split()[1]) / 1024.0
-    return math.nan
 
 
 def _config(tmp: Path, lasers: Lasers, radar: Radar, port: int, rate_hz: float) -> Path:

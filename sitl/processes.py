@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
+import os
 import socket
 import subprocess
 import sys
@@ -28,6 +30,32 @@ LOG_TAIL = 3000  # characters of each log quoted when a wait fails
 
 class RigError(RuntimeError):
     """A child process exited, or a wait timed out; the message quotes the logs' tails."""
+
+
+def _stat_cpu_s(path: str) -> float:
+    with open(path, encoding="ascii") as f:
+        fields = f.read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def cpu_s(pid: int) -> float:
+    """User + system CPU seconds of ``pid`` (all threads), from ``/proc/PID/stat``."""
+    return _stat_cpu_s(f"/proc/{pid}/stat")
+
+
+def main_thread_cpu_s(pid: int) -> float:
+    """CPU seconds of ``pid``'s main thread (the asyncio loop), ``/proc/PID/task/PID/stat``;
+    the rest of ``cpu_s`` is its other threads (the CAN driver's worker)."""
+    return _stat_cpu_s(f"/proc/{pid}/task/{pid}/stat")
+
+
+def rss_mb(pid: int) -> float:
+    """Resident set of ``pid`` in MB (``VmRSS`` of ``/proc/PID/status``); NaN if absent."""
+    with open(f"/proc/{pid}/status", encoding="ascii") as f:
+        for line in f:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024.0
+    return math.nan
 
 
 def free_udp_port() -> int:

@@ -16,14 +16,13 @@ from benchmarks.onboard import (
     OBSTACLE_M,
     OBSTACLE_S,
     Obstacle,
-    cpu_s,
     main,
     measure,
-    rss_mb,
     write_wpl,
 )
 from benchmarks.soak import circuit_mission
 from sitl.mavsim.missions import load_mission
+from sitl.processes import cpu_s, rss_mb
 
 KEYS = {"cpu_pct", "rss_mb", "frames_processed_share", "latency_ms_p50", "latency_ms_p99",
         "loop_jitter_ms_p99"}
