@@ -298,6 +298,8 @@ class CompanionApp:
                 link.send(msg)
                 if rec is not None:
                     rec.sent(msg, loop.time())
+            if rec is not None:
+                rec.texts_at(loop.time())
             if farewell:
                 await asyncio.sleep(SHUTDOWN_FLUSH_S)  # let the transport write them out
             for task in tasks:

@@ -41,8 +41,8 @@ from companion.logs.recorder import (
 )
 from companion.logs.tables import DECISION_COLUMNS, STEP_COLUMNS, TRACK_COLUMNS, cell, read_table
 from companion.logs.tlog import RECEIVED, SENT, TlogWriter, read_tlog
-from companion.replay import decode_capture
-from tests.companion_helpers import AP, ArduPilotLike, items
+from companion.replay import DECISIONS_COMPARED, decode_capture
+from tests.companion_helpers import AP, ArduPilotLike, engaging, fly, items
 
 REPO = Path(__file__).resolve().parent.parent
 BIN = Path(sys.executable).parent
@@ -287,3 +287,18 @@ def test_run_with_capture_attaches_a_capture_to_every_driver(tmp_path):
     assert json.loads((rec.dir / "meta.json").read_text())["captures"] is True
     assert [r.data for r in read_capture(rec.dir / CAPTURES / "lw20.jsonl")] == [b"1.00\r\n"]
     assert (rec.dir / CAPTURES / "t79@virtual:x.jsonl").exists()
+
+
+def test_a_stop_while_engaged_is_a_decision_of_its_own(tmp_path, monkeypatch):
+    """The hand-back a clean stop sends (``CompanionCore.shutdown``) comes after the last
+    step; ``texts_at`` writes it, as ``stop_hand_back``, which replay does not compare."""
+    _threat, ap, core, t = engaging(monkeypatch)
+    rec = Recorder(tmp_path / "run", core, "{}\n")
+    t = fly(ap, core, t, t + 2.0)
+    rec.step(t)
+    ap.answer(core.shutdown(t + 0.05))
+    rec.texts_at(t + 0.05)
+    rec.close()
+    rows = read_table(tmp_path / "run" / DECISIONS)
+    assert rows[-1]["event"] == "stop_hand_back" and float(rows[-1]["t_s"]) == t + 0.05
+    assert "stop_hand_back" not in DECISIONS_COMPARED

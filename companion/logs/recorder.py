@@ -66,6 +66,7 @@ EVENT_OF_TEXT = (
     ("cleared: ", "cleared"),
     ("ready", "ready"),
     ("companion started", "start"),
+    ("companion stopping", "stop_hand_back"),
     ("command not acknowledged", "ack_timeout"),
     ("refused ", "refused"),
 )
@@ -220,6 +221,14 @@ class Recorder:
         if self._texts:
             self.decisions.rows(self._decision_rows(t))
         self.flush()
+
+    @_never_fatal
+    def texts_at(self, t: float) -> None:
+        """The decisions posted outside a step (the stop's hand-back,
+        ``CompanionCore.shutdown``), written at ``t``."""
+        if self._texts:
+            self.decisions.rows(self._decision_rows(t))
+            self.flush()
 
     def _track_rows(self, t: float, lane: np.ndarray) -> list[tuple[Cell, ...]]:
         core = self.core
