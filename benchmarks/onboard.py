@@ -47,7 +47,6 @@ machine is shared: the figures include whatever else runs (``load`` in the outpu
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import sys
@@ -60,6 +59,7 @@ from typing import Any
 import numpy as np
 import yaml
 from pymavlink.dialects.v20 import ardupilotmega as mav
+from report import emit
 
 from sitl.devices.can_emulator import serve
 from sitl.devices.lw20_emulator import LW20Device, LW20PtyEmulator
@@ -383,11 +383,7 @@ def main(argv: list[str] | None = None) -> int:
     except RuntimeError as exc:
         print("onboard: error: " + " ".join(str(exc).split())[:400], file=sys.stderr)
         return 1
-    if args.json:
-        print(json.dumps(out))
-    else:
-        for k, v in out.items():
-            print(f"{k:>24}: {v}")
+    emit(out, args.json)
     return 0
 
 

@@ -47,6 +47,7 @@ from typing import Any
 
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mav
+from report import emit
 
 from companion.config import Config, parse_config
 from companion.link.frames import LocalFrame
@@ -331,13 +332,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     out = Soak(args.hours * 3600.0, seed=args.seed, encounter_s=args.encounter_s,
                fault_every_s=args.fault_every_s).run()
-    if args.json:
-        import json
-
-        print(json.dumps(out))
-    else:
-        for k, v in out.items():
-            print(f"{k:>24}: {v}")
+    emit(out, args.json)
     return 0
 
 
